@@ -1,0 +1,113 @@
+"""The record of one closed-loop run: one row per sample, as plain arrays.
+
+A row ``k`` holds ``t = k Ts``, the reference ``r(k)``, the measured output ``y(k)``, the input
+``u(k)`` computed at sample ``k``, the fits ``V_M`` computed at ``k`` (from the window ending at
+``k-1``), the selected mode, and what the solver reported (see ``SPEC.md``, "Timing in the
+closed loop").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Trajectory"]
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """Arrays of one run (length T each unless said otherwise).
+
+    Attributes
+    ----------
+    t, r, y, u
+        Time (s), reference, measured output (with noise; NaN for a missing sample), input.
+    y_true
+        The plant's noise-free output.
+    mode
+        Index of the selected mode into ``mode_names`` at each sample.
+    mode_names
+        Names of the bank's modes (length N).
+    vm
+        ``V_M`` of every mode, shape (T, N).
+    true_mode
+        Index of the mode that counts as true at each sample (-1 where none does).
+    status, fallback
+        Solver status and the fallback that produced the input (strings from fixed enums).
+    step_ms
+        Wall time of the controller step.
+    lower_bound, objective
+        Certified lower bound and objective reached of the step's problem (NaN where none);
+        both without the constant term that does not depend on ``u_f``.
+    theta_hat
+        Estimated parameter of the selected mode, shape (T, p), or None for a finite bank.
+    u_min, u_max
+        The hard input bounds (for plots and checks).
+    switch_times
+        Times (s) at which the plant changes model, in order.
+    meta
+        Free-form description of the run (scenario, controller, settings) for summaries.
+    """
+
+    t: np.ndarray
+    r: np.ndarray
+    y: np.ndarray
+    y_true: np.ndarray
+    u: np.ndarray
+    mode: np.ndarray
+    mode_names: tuple[str, ...]
+    vm: np.ndarray
+    true_mode: np.ndarray
+    status: np.ndarray
+    fallback: np.ndarray
+    step_ms: np.ndarray
+    lower_bound: np.ndarray
+    objective: np.ndarray
+    u_min: float
+    u_max: float
+    switch_times: tuple[float, ...] = ()
+    theta_hat: np.ndarray | None = None
+    extra: Mapping[str, np.ndarray] = field(default_factory=dict)
+    meta: Mapping[str, object] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    @property
+    def Ts(self) -> float:
+        return float(self.t[1] - self.t[0]) if len(self) > 1 else float("nan")
+
+    @property
+    def mode_name(self) -> np.ndarray:
+        """Selected mode's name at each sample."""
+        return np.asarray(self.mode_names, dtype=object)[self.mode]
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Columns of ``trajectory.csv`` in order."""
+        cols: dict[str, np.ndarray] = {
+            "t": self.t,
+            "r": self.r,
+            "y": self.y,
+            "y_true": self.y_true,
+            "u": self.u,
+            "mode": self.mode_name,
+        }
+        for j, name in enumerate(self.mode_names):
+            cols[f"vm_{name}"] = self.vm[:, j]
+        true_names = np.array(
+            [self.mode_names[i] if i >= 0 else "" for i in self.true_mode], dtype=object
+        )
+        cols["true_mode"] = true_names
+        cols["status"] = self.status
+        cols["fallback"] = self.fallback
+        cols["step_ms"] = self.step_ms
+        cols["lower_bound"] = self.lower_bound
+        cols["objective"] = self.objective
+        if self.theta_hat is not None:
+            for j in range(self.theta_hat.shape[1]):
+                cols[f"theta_hat_{j}"] = self.theta_hat[:, j]
+        for key, value in self.extra.items():
+            cols[key] = value
+        return cols

@@ -1,0 +1,112 @@
+"""Tracking problem data (eqs. 4-7) and the tracking QP (DAQP) against their definitions and CVXPY."""
+
+import cvxpy as cp
+import numpy as np
+import pytest
+
+from afdmpc.models import from_discrete_tf, pitch_actuator
+from afdmpc.problems import difference_matrix, tracking_matrices, tracking_step
+from afdmpc.settings import ControllerSettings
+from afdmpc.solvers.qp import QPStatus, least_output_widening, solve_tracking_qp
+
+
+def _random_model(rng, n):
+    den = np.poly(rng.uniform(-0.9, 0.9, n))
+    num = rng.normal(size=n + 1)
+    return from_discrete_tf(num, den, 0.01, name="m")
+
+
+def _cost(model, settings, x, u, r, u_prev):
+    lifted = model.lift(settings.horizon)
+    y = lifted.F @ x + lifted.G @ u
+    du = difference_matrix(settings.horizon) @ u
+    du[0] -= u_prev
+    return float(np.sum((y - r) ** 2) + settings.rho_u * np.sum(du**2))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_tracking_cost_matches_definition(seed):
+    rng = np.random.default_rng(seed)
+    model = _random_model(rng, 1 + seed % 3)
+    s = ControllerSettings(horizon=6, window=4, rho_u=rng.uniform(0, 2), du_max=0.5, y_min=-1, y_max=2)
+    mats = tracking_matrices(model, s)
+    x = rng.normal(size=model.n_states)
+    r = rng.normal(size=6)
+    u_prev = rng.uniform(-1, 1)
+    step = tracking_step(mats, s, x, r, u_prev)
+    for _ in range(5):
+        u = rng.uniform(-2, 2, 6)
+        direct = _cost(model, s, x, u, r, u_prev)
+        assert np.isclose(u @ step.Q_J @ u + 2 * step.q_J @ u + step.constant, direct, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_infinity_norm_rows_match_bounds(seed):
+    """``||Q_c u + q_c||_inf <= 1`` holds exactly when (5)-(7) hold (Section 3's Q_O, Q_I, Q_DI)."""
+    rng = np.random.default_rng(seed)
+    model = pitch_actuator(0.6, 11.11, 0.01)
+    s = ControllerSettings(horizon=5, window=5, du_max=0.7, y_min=-0.5, y_max=1.5, u_min=-1, u_max=3)
+    mats = tracking_matrices(model, s)
+    x = rng.normal(size=2) * 0.2
+    u_prev = 0.3
+    step = tracking_step(mats, s, x, np.ones(5), u_prev)
+    for _ in range(200):
+        u = rng.uniform(-1.5, 3.5, 5)
+        y = mats.F @ x + mats.G @ u
+        du = np.diff(np.concatenate([[u_prev], u]))
+        inside = (np.all(u >= -1) and np.all(u <= 3) and np.all(np.abs(du) <= 0.7)
+                  and np.all(y >= -0.5) and np.all(y <= 1.5))
+        assert (np.max(np.abs(step.Q_c @ u + step.q_c)) <= 1) == inside
+
+
+def test_one_sided_output_bound_is_exact():
+    model = pitch_actuator(0.6, 11.11, 0.01)
+    s = ControllerSettings(horizon=5, window=5, y_max=0.05)
+    mats = tracking_matrices(model, s)
+    rng = np.random.default_rng(1)
+    step = tracking_step(mats, s, np.zeros(2), np.ones(5), 0.0)
+    for _ in range(300):
+        u = rng.uniform(-2, 2, 5)
+        y = mats.G @ u
+        assert (np.max(np.abs(step.Q_c @ u + step.q_c)) <= 1) == bool(np.all(y <= 0.05))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_qp_agrees_with_cvxpy(seed):
+    rng = np.random.default_rng(seed)
+    model = _random_model(rng, 2)
+    s = ControllerSettings(horizon=8, window=4, rho_u=rng.uniform(0.01, 1), du_max=0.8,
+                           y_min=-3.0, y_max=3.0, u_min=-1.5, u_max=1.5)
+    mats = tracking_matrices(model, s)
+    x = rng.normal(size=2)
+    r = rng.normal(size=8)
+    u_prev = rng.uniform(-1, 1)
+    step = tracking_step(mats, s, x, r, u_prev)
+    res = solve_tracking_qp(step)
+    u = cp.Variable(8)
+    y = mats.F @ x + mats.G @ u
+    du = cp.hstack([u[0] - u_prev, u[1:] - u[:-1]])
+    obj = cp.sum_squares(y - r) + s.rho_u * cp.sum_squares(du)
+    cons = [u >= -1.5, u <= 1.5, cp.abs(du) <= 0.8, y >= -3, y <= 3]
+    prob = cp.Problem(cp.Minimize(obj), cons)
+    prob.solve(solver=cp.CLARABEL)
+    if prob.status == "infeasible":
+        assert res.status is QPStatus.INFEASIBLE
+        return
+    assert res.status is QPStatus.OPTIMAL
+    assert np.isclose(res.objective + step.constant, prob.value, rtol=1e-6, atol=1e-7)
+    assert np.allclose(res.u, u.value, atol=1e-4)
+
+
+def test_soft_output_bounds_widen_least():
+    model = pitch_actuator(0.6, 11.11, 0.01)
+    # the output cannot reach 1.0 within 3 samples from rest with |u| <= 2: bound y >= 0.9 is infeasible
+    s = ControllerSettings(horizon=3, window=3, y_min=0.9, y_max=5.0)
+    mats = tracking_matrices(model, s)
+    step = tracking_step(mats, s, np.zeros(2), np.ones(3), 0.0)
+    assert solve_tracking_qp(step).status is QPStatus.INFEASIBLE
+    eps = least_output_widening(step)
+    # the least violation: the first output is y(t) = C x = 0 whatever u (D = 0), so eps = 0.9
+    assert np.isclose(eps, 0.9, rtol=1e-6)
+    widened = tracking_step(mats, s, np.zeros(2), np.ones(3), 0.0, output_widen=eps)
+    assert solve_tracking_qp(widened).status is QPStatus.OPTIMAL
