@@ -68,6 +68,15 @@ class QuadraticTerms:
         object.__setattr__(self, "z", z)
 
     @classmethod
+    def unchecked(cls, M: np.ndarray, m: np.ndarray, z: np.ndarray) -> QuadraticTerms:
+        """Wrap arrays the library built itself, skipping the checks (the per-step hot path)."""
+        obj = object.__new__(cls)
+        object.__setattr__(obj, "M", M)
+        object.__setattr__(obj, "m", m)
+        object.__setattr__(obj, "z", z)
+        return obj
+
+    @classmethod
     def empty(cls, n: int) -> QuadraticTerms:
         return cls(np.zeros((0, n, n)), np.zeros((0, n)), np.zeros(0))
 
@@ -146,6 +155,16 @@ class DiscriminationProblem:
         for name, value in (("Q_J", Q_J), ("q_J", q_J), ("Q_c", Q_c), ("q_c", q_c),
                             ("terms", terms), ("separation", separation)):
             object.__setattr__(self, name, value)
+
+    @classmethod
+    def unchecked(cls, Q_J: np.ndarray, q_J: np.ndarray, terms: QuadraticTerms, Q_c: np.ndarray,
+                  q_c: np.ndarray, separation: QuadraticTerms) -> DiscriminationProblem:
+        """Wrap data the library built itself, skipping the checks (the per-step hot path)."""
+        obj = object.__new__(cls)
+        for name, value in (("Q_J", Q_J), ("q_J", q_J), ("terms", terms), ("Q_c", Q_c),
+                            ("q_c", q_c), ("separation", separation)):
+            object.__setattr__(obj, name, value)
+        return obj
 
     # -- sizes -----------------------------------------------------------------------------
     @property
