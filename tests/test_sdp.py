@@ -1,0 +1,373 @@
+"""Tests of the relaxation (14) and its solvers (sdp.py, sdp_fast.py, sdp_clarabel.py)."""
+
+from __future__ import annotations
+
+import math
+
+import cvxpy as cp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.signal import cont2discrete
+
+from afdmpc.errors import ProblemError, SettingsError, SolverUnavailableError
+from afdmpc.solvers.problem import DiscriminationProblem
+from afdmpc.solvers.sdp import (
+    SDPSolution,
+    SDPStatus,
+    available_solvers,
+    certify_dual,
+    dual_slack,
+    relax,
+    relaxation_residual,
+    solve_sdp,
+)
+
+REL_TOL = 1e-6
+
+
+# -- instances -------------------------------------------------------------------------------
+def random_problem(rng, n, K, extra_rows=0, L=0, rank_deficient=False):
+    """Box ``|u_i| <= r`` plus random rows; random terms; optional separation constraints."""
+    A = rng.normal(size=(n, n))
+    Q_J = A @ A.T / n
+    q_J = rng.normal(size=n)
+    terms = []
+    for _ in range(K):
+        if rank_deficient:  # like Psi' Gamma' Gamma Psi with a short Gamma
+            W = rng.normal(size=(max(1, n // 2), n))
+            P = W.T @ W
+        else:
+            B = rng.normal(size=(n, n))
+            P = B @ B.T / n
+        terms.append((P, 0.5 * rng.normal(size=n), rng.normal()))
+    radius = rng.uniform(1.0, 3.0)
+    Q_c = [np.eye(n) / radius]
+    q_c = [np.zeros(n)]
+    if extra_rows:
+        Q_c.append(0.3 * rng.normal(size=(extra_rows, n)))
+        q_c.append(0.1 * rng.normal(size=extra_rows))
+    separation = []
+    for _ in range(L):
+        W = rng.normal(size=(n, n))
+        separation.append((0.5 * W @ W.T / n, 0.1 * rng.normal(size=n), 0.0))
+    return DiscriminationProblem(Q_J, q_J, terms, np.vstack(Q_c), np.concatenate(q_c), separation)
+
+
+def _actuator(zeta, omega, Ts=0.01):
+    A = np.array([[0.0, 1.0], [-omega**2, -2.0 * zeta * omega]])
+    B = np.array([[0.0], [omega**2]])
+    Ad, Bd, Cd, Dd, _ = cont2discrete((A, B, np.array([[1.0, 0.0]]), np.zeros((1, 1))), Ts, method="zoh")
+    return Ad, Bd[:, 0], Cd[0], float(Dd[0, 0])
+
+
+def _lifted(Ad, Bd, Cd, Dd, L):
+    markov = [Dd] + [Cd @ np.linalg.matrix_power(Ad, k) @ Bd for k in range(L - 1)]
+    G = np.zeros((L, L))
+    for i in range(L):
+        for j in range(i + 1):
+            G[i, j] = markov[i - j]
+    F = np.array([Cd @ np.linalg.matrix_power(Ad, k) for k in range(L)])
+    return F, G
+
+
+def example_problem(rng, window=10, horizon=10):
+    """The paper's example (Section 5) at a random step: terms ||Gamma (Psi_i u + psi_i)||^2."""
+    normal, fault = _actuator(0.6, 11.11), _actuator(0.45, 5.73)
+    F_f, G_f = _lifted(*normal, horizon)
+    Gamma = _lifted(*normal, window)[1] - _lifted(*fault, window)[1]
+    GG = Gamma.T @ Gamma
+    past = rng.uniform(-2.0, 2.0, window)  # u(t - T_b) .. u(t - 1)
+    terms = []
+    for i in range(1, window + 1):  # u_{D,i} = [u(t-i+1) .. u(t-1), u(t) .. u(t+T_b-i)]
+        Psi = np.zeros((window, horizon))
+        psi = np.zeros(window)
+        n_past = i - 1
+        if n_past:
+            psi[:n_past] = past[window - n_past:]
+        for row in range(n_past, window):
+            Psi[row, row - n_past] = 1.0
+        terms.append((Psi.T @ GG @ Psi, Psi.T @ GG @ psi, psi @ GG @ psi))
+    x = rng.normal(0.0, 0.1, 2)
+    return DiscriminationProblem(G_f.T @ G_f, G_f.T @ (F_f @ x - 1.0), terms,
+                                 Q_c=np.eye(horizon) / 2.0, q_c=np.zeros(horizon))
+
+
+def feasible_points(problem, rng, count=300):
+    """Random feasible points: uniform in the box of the first n rows, filtered by all rows."""
+    radius = 1.0 / np.abs(np.diag(problem.Q_c[: problem.n])).max()
+    u = rng.uniform(-radius, radius, size=(count, problem.n))
+    vertices = radius * rng.choice([-1.0, 1.0], size=(count, problem.n))
+    u = np.vstack([u, vertices, 0.5 * u])
+    keep = [p for p in u if problem.is_feasible(p, tol=0.0)]
+    return np.array(keep).reshape(-1, problem.n)
+
+
+def cvxpy_value(data):
+    """The same SDP modelled in CVXPY and solved by Clarabel (an independent formulation)."""
+    m = data.size
+    U = cp.Variable((m, m), symmetric=True)
+    constraints = [U >> 0, U[m - 1, m - 1] == 1]
+    objective = cp.trace(data.C @ U)
+    if data.K:
+        s = cp.Variable()
+        constraints += [cp.trace(data.T[k] @ U) >= s for k in range(data.K)]
+        objective = objective - s
+    constraints += [data.h[j] @ U @ data.h[j] <= 1 for j in range(data.J)]
+    constraints += [cp.trace(data.S[l] @ U) >= data.S_rhs[l] for l in range(data.L)]
+    constraints += [cp.trace(data.G[r] @ U) >= 0 for r in range(data.R)]
+    problem = cp.Problem(cp.Minimize(objective), constraints)
+    problem.solve(solver=cp.CLARABEL)
+    return problem.status, data.objective_scale * problem.value
+
+
+def relative(a, b):
+    return abs(a - b) / max(1.0, abs(b))
+
+
+def check_solution(data, problem, sol: SDPSolution, rng):
+    """Defining properties of a solved relaxation (OPTIMAL, or INACCURATE: tolerance missed by round-off)."""
+    assert sol.status in (SDPStatus.OPTIMAL, SDPStatus.INACCURATE), sol.message
+    U = sol.U
+    assert U.shape == (data.size, data.size)
+    assert np.allclose(U, U.T)
+    assert np.linalg.eigvalsh(U)[0] >= -1e-8
+    assert abs(U[-1, -1] - 1.0) <= 1e-7
+    assert relaxation_residual(data, U) <= 1e-7
+    assert sol.lower_bound is not None
+    scale = 1.0 + abs(sol.primal_objective)
+    assert sol.lower_bound <= sol.primal_objective + 1e-8 * scale
+    points = feasible_points(problem, rng)
+    assert len(points) > 0
+    assert np.all(sol.lower_bound <= problem.objective(points) + 1e-9 * scale)
+
+
+# -- relax -------------------------------------------------------------------------------------
+def test_relax_homogenises_and_scales():
+    rng = np.random.default_rng(0)
+    problem = random_problem(rng, 5, 4, extra_rows=2, L=1)
+    scaled = DiscriminationProblem(1e5 * problem.Q_J, 1e5 * problem.q_J,
+                                   [(1e5 * P, 1e5 * p, 1e5 * c) for P, p, c in zip(
+                                       problem.terms.M, problem.terms.m, problem.terms.z, strict=True)],
+                                   problem.Q_c, problem.q_c, problem.separation)
+    for prob in (problem, scaled):
+        data = relax(prob)
+        largest = max(np.abs(data.C).max(), np.abs(data.T).max())
+        assert largest == pytest.approx(1.0)
+        assert np.abs(data.S).max() == pytest.approx(1.0)
+        for u in rng.normal(size=(5, prob.n)):
+            x = np.append(u, 1.0)
+            U = np.outer(x, x)
+            # at a rank-one U the relaxation's objective is the problem's objective
+            assert data.objective(U) == pytest.approx(prob.objective(u), rel=1e-12, abs=1e-9)
+            assert np.allclose(data.h @ x, prob.Q_c @ u + prob.q_c)
+            assert np.allclose(np.einsum("lij,i,j->l", data.S, x, x) / data.S_rhs, prob.separation.values(u))
+
+
+def test_relax_trace_bound_holds_on_feasible_points():
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        problem = random_problem(rng, 6, 3, extra_rows=3)
+        data = relax(problem)
+        assert math.isfinite(data.trace_bound)
+        for u in feasible_points(problem, rng, 100):
+            assert 1.0 + u @ u <= data.trace_bound * (1 + 1e-12)
+    no_rows = DiscriminationProblem(np.eye(2), np.zeros(2))
+    assert relax(no_rows).trace_bound == math.inf
+
+
+def test_relax_tighten_adds_valid_rlt_rows():
+    rng = np.random.default_rng(2)
+    problem = random_problem(rng, 4, 2, extra_rows=1)
+    data = relax(problem, tighten=True)
+    J = problem.Q_c.shape[0]
+    assert data.R == 2 * J * (J - 1)
+    left, right = data.rlt_vectors
+    for u in feasible_points(problem, rng, 50):
+        x = np.append(u, 1.0)
+        assert np.all((left @ x) * (right @ x) >= -1e-12)
+        assert np.allclose(np.einsum("rij,i,j->r", data.G, x, x), (left @ x) * (right @ x))
+
+
+def test_relax_rejects_other_input():
+    with pytest.raises(ProblemError, match="^problem"):
+        relax({"Q_J": np.eye(2)})
+    with pytest.raises(ProblemError, match="^data"):
+        solve_sdp("not data")
+
+
+def test_registry_and_options():
+    assert set(available_solvers()) == {"fast", "clarabel"}
+    data = relax(random_problem(np.random.default_rng(3), 3, 2))
+    with pytest.raises(SolverUnavailableError, match="^solver"):
+        solve_sdp(data, solver="mosek")
+    with pytest.raises(SettingsError, match="^tol"):
+        solve_sdp(data, solver="fast", tol=0.0)
+    with pytest.raises(SettingsError, match="^feas_tol"):
+        solve_sdp(data, solver="fast", feas_tol=2.0)
+    with pytest.raises(SettingsError, match="^max_iter"):
+        solve_sdp(data, solver="clarabel", max_iter=0)
+
+
+# -- cross-checks on random instances --------------------------------------------------------------
+CASES = [
+    # seed, n, K, extra rows, L, rank deficient, tighten
+    (10, 2, 1, 0, 0, False, False),
+    (11, 3, 5, 2, 0, True, False),
+    (12, 5, 12, 3, 0, False, False),
+    (13, 7, 8, 0, 1, True, False),
+    (14, 9, 3, 4, 2, False, False),
+    (15, 12, 10, 2, 0, True, False),
+    (16, 12, 12, 0, 2, False, False),
+    (17, 6, 0, 3, 1, False, False),
+    (18, 4, 6, 1, 0, False, True),
+    (19, 3, 4, 2, 1, True, True),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[f"seed{c[0]}-n{c[1]}-K{c[2]}" for c in CASES])
+def test_solvers_agree_with_each_other_and_cvxpy(case):
+    seed, n, K, rows, L, rank_deficient, tighten = case
+    rng = np.random.default_rng(seed)
+    problem = random_problem(rng, n, K, rows, L, rank_deficient)
+    data = relax(problem, tighten=tighten)
+    fast = solve_sdp(data, "fast")
+    direct = solve_sdp(data, "clarabel", tol=1e-8 if tighten else 1e-9)
+    status, reference = cvxpy_value(data)
+    assert status == cp.OPTIMAL
+    check_solution(data, problem, fast, rng)
+    assert direct.status in (SDPStatus.OPTIMAL, SDPStatus.INACCURATE)
+    assert direct.lower_bound is not None
+    assert relative(fast.primal_objective, direct.primal_objective) < REL_TOL
+    assert relative(fast.primal_objective, reference) < REL_TOL
+    assert relative(fast.lower_bound, direct.lower_bound) < REL_TOL
+    # both bounds are certified: neither exceeds the other's primal value
+    assert fast.lower_bound <= direct.primal_objective + 1e-8 * (1 + abs(direct.primal_objective))
+    assert direct.lower_bound <= fast.primal_objective + 1e-8 * (1 + abs(fast.primal_objective))
+    # the epigraph variable sits at the smallest term
+    if K:
+        values = np.einsum("kij,ij->k", data.T, fast.U) * data.objective_scale
+        assert fast.s == pytest.approx(values.min(), rel=1e-6, abs=1e-6)
+        assert fast.mu.sum() == pytest.approx(1.0)
+    assert np.all(fast.nu >= 0) and np.all(fast.mu >= 0) and np.all(fast.eta >= 0)
+
+
+def test_tightening_never_lowers_the_bound():
+    rng = np.random.default_rng(20)
+    for _ in range(3):
+        problem = random_problem(rng, 4, 5, extra_rows=2)
+        plain = solve_sdp(relax(problem), "fast")
+        tight = solve_sdp(relax(problem, tighten=True), "fast")
+        assert plain.status is SDPStatus.OPTIMAL
+        # the RLT rows of one pair are linearly dependent with U_nn = 1, which often stops the
+        # interior-point method a little short of 1e-9: INACCURATE, with a certified bound
+        assert tight.status in (SDPStatus.OPTIMAL, SDPStatus.INACCURATE)
+        assert tight.lower_bound is not None
+        assert relaxation_residual(relax(problem, tighten=True), tight.U) < 1e-7
+        assert tight.primal_objective >= plain.primal_objective - 1e-7 * (1 + abs(plain.primal_objective))
+        assert np.all(tight.lower_bound <= problem.objective(feasible_points(problem, rng)) + 1e-8)
+
+
+# -- rank one ---------------------------------------------------------------------------------------
+def test_convex_instance_is_rank_one_at_the_qp_optimum():
+    rng = np.random.default_rng(30)
+    n = 4
+    A = rng.normal(size=(n, n))
+    Q_J = A @ A.T + 0.5 * np.eye(n)
+    q_J = 3.0 * rng.normal(size=n)
+    rows = np.vstack([np.eye(n), 0.4 * rng.normal(size=(2, n))])
+    offsets = np.concatenate([np.zeros(n), [0.2, -0.1]])
+    problem = DiscriminationProblem(Q_J, q_J, [(np.zeros((n, n)), np.zeros(n), 0.0)], rows, offsets)
+    u = cp.Variable(n)
+    qp = cp.Problem(cp.Minimize(cp.quad_form(u, Q_J) + 2 * q_J @ u), [cp.abs(rows @ u + offsets) <= 1])
+    qp.solve(solver=cp.CLARABEL)
+    for solver in ("fast", "clarabel"):
+        sol = solve_sdp(relax(problem), solver)
+        assert sol.status is SDPStatus.OPTIMAL
+        assert sol.rank == 1
+        x = np.append(u.value, 1.0)
+        assert np.allclose(sol.U, np.outer(x, x), atol=1e-4)  # a degenerate QP: u* is pinned to ~1e-5 only
+        assert sol.primal_objective == pytest.approx(qp.value, rel=1e-7, abs=1e-7)
+        assert sol.lower_bound <= qp.value + 1e-9
+
+
+@pytest.mark.parametrize("seed", [31, 32, 33])
+def test_one_dimensional_instance_is_tight(seed):
+    """n = 1, one nonconvex term: the relaxation is exact; compare with a fine grid."""
+    rng = np.random.default_rng(seed)
+    radius = rng.uniform(0.5, 2.0)
+    problem = DiscriminationProblem(np.array([[rng.uniform(0.1, 1.0)]]), rng.normal(size=1),
+                                    [(np.array([[rng.uniform(0.0, 3.0)]]), rng.normal(size=1), rng.normal())],
+                                    np.array([[1.0 / radius]]), np.zeros(1))
+    grid = np.linspace(-radius, radius, 200001)[:, None]
+    values = problem.objective(grid)
+    best = grid[np.argmin(values), 0]
+    sol = solve_sdp(relax(problem), "fast")
+    assert sol.status is SDPStatus.OPTIMAL
+    assert sol.rank == 1
+    assert sol.u[0] == pytest.approx(best, abs=1e-4)
+    assert sol.primal_objective == pytest.approx(values.min(), abs=1e-6)
+    assert sol.lower_bound <= values.min() + 1e-9
+
+
+# -- infeasible and unbounded ----------------------------------------------------------------------
+@pytest.mark.parametrize("solver", ["fast", "clarabel"])
+def test_unreachable_separation_is_infeasible(solver):
+    n = 3
+    problem = DiscriminationProblem(np.eye(n), np.ones(n), [(np.eye(n), np.zeros(n), 0.0)],
+                                    np.eye(n), np.zeros(n), [(0.01 * np.eye(n), np.zeros(n), 0.0)])
+    sol = solve_sdp(relax(problem), solver)
+    assert sol.status is SDPStatus.INFEASIBLE
+    assert sol.U is None and sol.lower_bound is None
+
+
+@pytest.mark.parametrize("solver", ["fast", "clarabel"])
+def test_unbounded_relaxation_is_reported(solver):
+    problem = DiscriminationProblem(-np.eye(2), np.zeros(2))  # no rows bound u
+    sol = solve_sdp(relax(problem), solver)
+    assert sol.status in (SDPStatus.UNBOUNDED, SDPStatus.FAILED)
+    assert sol.lower_bound is None
+
+
+# -- the example's instances -----------------------------------------------------------------------
+def test_example_instances_agree_and_bound_the_objective():
+    rng = np.random.default_rng(40)
+    for _ in range(6):
+        problem = example_problem(rng)
+        data = relax(problem)
+        fast = solve_sdp(data, "fast")
+        direct = solve_sdp(data, "clarabel")
+        check_solution(data, problem, fast, rng)
+        assert direct.status is SDPStatus.OPTIMAL
+        assert relative(fast.primal_objective, direct.primal_objective) < REL_TOL
+        assert fast.rank == direct.rank
+
+
+# -- the certificate ---------------------------------------------------------------------------------
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), noise=st.floats(1e-6, 1.0))
+def test_certificate_is_a_lower_bound_for_any_multipliers(seed, noise):
+    """Whatever multipliers go in, a certified bound never exceeds the SDP optimum."""
+    rng = np.random.default_rng(seed)
+    problem = random_problem(rng, 4, 3, extra_rows=1, L=int(rng.integers(0, 2)))
+    data = relax(problem)
+    sol = solve_sdp(data, "clarabel")
+    if sol.status is not SDPStatus.OPTIMAL:
+        return
+    sc = data.objective_scale
+    lam = sol.lam / sc + noise * rng.normal()
+    mu = np.abs(sol.mu + noise * rng.normal(size=data.K))
+    nu = np.abs(sol.nu / sc + noise * rng.normal(size=data.J))
+    eta = np.abs(sol.eta * data.S_scale / sc + noise * rng.normal(size=data.L))
+    cert = certify_dual(data, lam, mu, nu, eta, np.zeros(0))
+    assert cert.lower_bound is not None  # the rows bound u, so a repair always exists
+    assert np.linalg.eigvalsh(dual_slack(data, cert.lam, cert.mu, cert.nu, cert.eta, cert.zeta))[0] >= 0
+    assert sc * cert.lower_bound <= sol.primal_objective + 1e-8 * (1 + abs(sol.primal_objective))
+
+
+def test_certificate_without_trace_bound_refuses():
+    problem = DiscriminationProblem(np.eye(2), np.zeros(2), [(np.eye(2), np.zeros(2), 0.0)])
+    data = relax(problem)
+    cert = certify_dual(data, 10.0, np.ones(1), np.zeros(0), np.zeros(0), np.zeros(0))
+    assert cert.lower_bound is None
