@@ -64,7 +64,12 @@ def tracking_matrices(model, settings: ControllerSettings) -> TrackingMatrices:
     Xi = difference_matrix(T_f)
     Q_J = G.T @ G + settings.rho_u * (Xi.T @ Xi)
     Q_J = 0.5 * (Q_J + Q_J.T)
-    return TrackingMatrices(F=F, G=G, Xi=Xi, Q_J=Q_J, GtF=G.T @ F, Gt=G.T.copy(), Xi_e1=Xi[0].copy())
+    mats = TrackingMatrices(F=F, G=G, Xi=Xi, Q_J=Q_J, GtF=G.T @ F, Gt=G.T.copy(), Xi_e1=Xi[0].copy())
+    # Read-only: these are shared by every step (``Q_J`` is handed to the solvers as is), so a
+    # solver that wrote into its input would otherwise corrupt all the steps that follow.
+    for array in (F, G, Xi, Q_J, mats.GtF, mats.Gt, mats.Xi_e1):
+        array.setflags(write=False)
+    return mats
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,0 +1,169 @@
+"""Closed-loop simulation: a plant whose model changes at given times, noise, a controller.
+
+Timing (SPEC, "The example"): at sample ``k`` the controller computes ``u(k)`` from the window
+ending at ``k-1``; ``u(k)`` is held until sample ``k+1``; the plant's output
+``y(k) = C x(k) + D u(k) + D_d d(k)`` plus measurement noise is what the controller sees at its
+next step.  When the plant switches model its state carries over (same physical coordinates).
+
+Randomness: the measurement noise and the disturbance come from two streams spawned from the
+scenario's seed and drawn for the whole run up front, so that runs with the same seed see the same
+noise whatever the controller; the controller's own draws come from ``settings.seed``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from .controller import Controller
+from .errors import ScenarioError
+from .scenario import Scenario
+from .settings import ControllerSettings
+from .trajectory import Trajectory
+
+__all__ = ["simulate", "noise_streams"]
+
+
+def noise_streams(seed: int, steps: int, noise_sigma: float, disturbance_sigma: float):
+    """Measurement noise and disturbance sequences of a run (deterministic in ``seed``)."""
+    noise_seq, dist_seq = np.random.SeedSequence(int(seed)).spawn(2)
+    noise = noise_sigma * np.random.default_rng(noise_seq).standard_normal(steps)
+    dist = disturbance_sigma * np.random.default_rng(dist_seq).standard_normal(steps)
+    return noise, dist
+
+
+def simulate(
+    scenario: Scenario,
+    settings: ControllerSettings | None = None,
+    *,
+    steps: int | None = None,
+    noise_sigma: float | None = None,
+    disturbance_sigma: float | None = None,
+    seed: int | None = None,
+    missing: Sequence[int] = (),
+    progress: Callable[[int, int], None] | None = None,
+    controller: Controller | None = None,
+) -> Trajectory:
+    """Run ``scenario`` in closed loop and record every sample.
+
+    Parameters
+    ----------
+    scenario
+        The plant schedule, bank, reference, noise and default controller settings.
+    settings
+        Controller settings (default: the scenario's).
+    steps, noise_sigma, disturbance_sigma, seed
+        Override the scenario's values.
+    missing
+        Samples whose measurement is lost (the controller receives NaN).
+    progress
+        Called as ``progress(k, steps)`` after each sample.
+    controller
+        A ready controller (its settings then take precedence).
+    """
+    settings = scenario.controller if settings is None else settings
+    ctrl = Controller(scenario.bank, settings) if controller is None else controller
+    settings = ctrl.settings
+    ctrl.reset()
+    steps = scenario.steps if steps is None else int(steps)
+    if steps < 1:
+        raise ScenarioError(f"steps: must be at least 1, got {steps}")
+    sigma = scenario.noise_sigma if noise_sigma is None else float(noise_sigma)
+    dsigma = scenario.disturbance_sigma if disturbance_sigma is None else float(disturbance_sigma)
+    if sigma < 0 or dsigma < 0 or not np.isfinite(sigma) or not np.isfinite(dsigma):
+        raise ScenarioError(f"noise: standard deviations must be finite and >= 0, got {sigma}, {dsigma}")
+    seed = scenario.seed if seed is None else int(seed)
+    noise, dist = noise_streams(seed, steps, sigma, dsigma)
+    lost = np.zeros(steps, dtype=bool)
+    for k in missing:
+        if 0 <= k < steps:
+            lost[k] = True
+
+    bank = scenario.bank
+    N = bank.N
+    Ts = bank.Ts
+    T_f = settings.horizon
+    phases = scenario.plant
+    x = np.array(scenario.x0, dtype=float)
+    n_plant = phases[0].model.n_states
+    for p in phases:
+        if p.model.n_states != n_plant:
+            raise ScenarioError("plant: every phase's model must have the same state dimension "
+                                "(the state carries over at a switch)")
+    true_index = [bank.index(p.true_mode) if p.true_mode is not None else -1 for p in phases]
+    has_theta = any(m.family is not None for m in bank.modes)
+
+    cols = {name: np.empty(steps) for name in ("t", "r", "y", "y_true", "u", "step_ms", "lower_bound",
+                                                "objective", "ident_ms", "qp_ms", "solve_ms")}
+    mode = np.empty(steps, dtype=int)
+    true_mode = np.empty(steps, dtype=int)
+    vm = np.empty((steps, N))
+    status = np.empty(steps, dtype=object)
+    fallback = np.empty(steps, dtype=object)
+    rank = np.full(steps, -1, dtype=int)
+    n_draws = np.zeros(steps, dtype=int)
+    miss = np.zeros(steps, dtype=bool)
+    theta_hat = None
+    y_prev: float | None = None
+    for k in range(steps):
+        ph = scenario.phase_at(k)
+        model = phases[ph].model
+        r_f = scenario.reference.values(k, T_f, Ts)
+        res = ctrl.step(y_prev, r_f)
+        y_true, x = model.step(x, res.u, float(dist[k]))
+        y_meas = float("nan") if lost[k] else float(y_true + noise[k])
+        y_prev = y_meas
+
+        cols["t"][k] = k * Ts
+        cols["r"][k] = r_f[0]
+        cols["y"][k] = y_meas
+        cols["y_true"][k] = y_true
+        cols["u"][k] = res.u
+        cols["step_ms"][k] = res.timings.get("total", float("nan"))
+        cols["ident_ms"][k] = res.timings.get("identification", float("nan"))
+        cols["qp_ms"][k] = res.timings.get("qp", float("nan"))
+        cols["solve_ms"][k] = res.timings.get("solve", float("nan"))
+        cols["lower_bound"][k] = res.lower_bound
+        cols["objective"][k] = res.objective
+        mode[k] = res.mode
+        true_mode[k] = true_index[ph]
+        vm[k] = res.identification.vm
+        status[k] = res.status.value
+        fallback[k] = res.fallback.value
+        rank[k] = -1 if res.rank is None else res.rank
+        n_draws[k] = res.n_draws
+        miss[k] = res.missing
+        if has_theta:
+            th = res.identification.theta_hat
+            if th is not None:
+                th = np.asarray(th, dtype=float)
+                if theta_hat is None:
+                    theta_hat = np.full((steps, th.shape[0]), np.nan)
+                if th.shape[0] == theta_hat.shape[1]:
+                    theta_hat[k] = th
+        if progress is not None:
+            progress(k + 1, steps)
+
+    meta = {
+        "scenario": scenario.name,
+        "controller": settings.kind.value,
+        "settings": settings.as_dict(),
+        "rho_j": ctrl.rho_j,
+        "noise_sigma": sigma,
+        "disturbance_sigma": dsigma,
+        "seed": seed,
+        "steps": steps,
+        "Ts": Ts,
+        "u_prev": settings.u_prev,
+    }
+    return Trajectory(
+        t=cols["t"], r=cols["r"], y=cols["y"], y_true=cols["y_true"], u=cols["u"], mode=mode,
+        mode_names=tuple(bank.names), vm=vm, true_mode=true_mode, status=status, fallback=fallback,
+        step_ms=cols["step_ms"], lower_bound=cols["lower_bound"], objective=cols["objective"],
+        u_min=settings.u_min, u_max=settings.u_max, switch_times=tuple(scenario.switch_times()),
+        theta_hat=theta_hat,
+        extra={"rank": rank, "n_draws": n_draws, "missing": miss, "ident_ms": cols["ident_ms"],
+               "qp_ms": cols["qp_ms"], "solve_ms": cols["solve_ms"]},
+        meta=meta,
+    )

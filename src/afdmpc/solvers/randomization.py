@@ -1,0 +1,649 @@
+"""Algorithm 1 of Cheong and Manchester: randomisation around the relaxation (14), exact line searches.
+
+Given a solution ``U`` of the relaxation (14),
+
+.. math::
+
+    U = \\begin{bmatrix} \\Phi\\Phi^\\top + \\phi\\phi^\\top & \\phi \\\\ \\phi^\\top & 1 \\end{bmatrix},
+
+each draw ``xi ~ N(0, I)`` defines the line ``u(a) = phi + a d`` with ``d = Phi xi``.  Along it,
+for the problem of :mod:`afdmpc.solvers.problem`,
+
+* every polytope row ``|Q_c u + q_c|_j <= 1`` is an interval of ``a``, so the polytope is the
+  exact interval ``[a_lo, a_hi]`` (``a = 0`` lies in it: ``phi`` meets every relaxed bound, so
+  rows that ``phi`` violates by at most ``clip_tol`` are treated as met at ``a = 0``);
+* the objective is ``f(a) = max_k h_k(a)``, ``h_k = J - q_k``, the maximum of scalar quadratics;
+  its minimum over a union of closed intervals is attained at an interval end, at a stationary
+  point of some ``h_k`` or at a crossing ``h_k = h_m``, so evaluating ``f`` at those candidates
+  minimises it exactly (no grid);
+* every separation constraint ``q_l(u) >= 1`` is a scalar quadratic inequality in ``a``; the ends
+  of its feasible intervals (its roots) join the candidates and every candidate is checked.
+
+A line with no feasible point is skipped (the paper's "go to Step 1").  The best point over all
+lines, and ``phi`` itself when it is feasible, is returned.  :func:`randomize` batches the
+products with the data over draws (BLAS) and runs the line searches in a compiled kernel, which
+skips a candidate defined by piece ``k`` when ``h_k`` there already exceeds the best value
+found (``f >= h_k``): the result is the same as evaluating every candidate.
+:func:`randomize_reference` is the plain per-draw Python loop, kept as the slow path of the
+benchmarks and as a cross-check in the tests.  The same exact line search, on one line through
+any feasible point, is :func:`line_minimum` (and :meth:`LineData.line_minimum`, which the
+refinement of :mod:`.refine` uses along its steps).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ..errors import ProblemError
+from .problem import DiscriminationProblem
+
+__all__ = [
+    "RandomizationResult",
+    "LineData",
+    "factor_relaxation",
+    "randomize",
+    "randomize_reference",
+    "line_minimum",
+    "objective_value",
+    "violation_value",
+    "CLIP_TOL",
+    "SEPARATION_TOL",
+]
+
+#: Rows of the polytope that ``phi`` violates by at most this much count as met at ``a = 0``.
+CLIP_TOL = 5e-8
+#: A candidate meets a separation constraint when ``q_l >= 1 - SEPARATION_TOL`` (roots are rounded).
+SEPARATION_TOL = 1e-10
+#: Eigenvalues of ``U[:n,:n] - phi phi'`` below this fraction of the largest are clipped to zero.
+EIGEN_CLIP = 1e-12
+
+
+@dataclass(frozen=True, eq=False)
+class RandomizationResult:
+    """Result of Algorithm 1.
+
+    Attributes
+    ----------
+    u, objective
+        Best feasible point found (None and ``inf`` if none) and its true objective.
+    n_draws, n_feasible_draws
+        Lines searched and lines that had a feasible point.
+    best_draw
+        Index of the draw that gave ``u``; -1 when ``u`` is ``phi`` itself, None without a point.
+    phi, phi_objective, phi_feasible
+        The centre ``phi = U[:n, n]``, its objective, and whether it is feasible (to ``CLIP_TOL``).
+    points, objectives
+        The best point of every feasible line and ``phi`` (if feasible), best first (ties keep the
+        draw order), with their values along the lines (equal to the true objective up to
+        rounding): starting points for a refinement.
+    stopped_by_deadline
+        True when a deadline cut the draws short.
+    elapsed_ms
+        Wall time of the call.
+    """
+
+    u: np.ndarray | None
+    objective: float
+    n_draws: int
+    n_feasible_draws: int
+    best_draw: int | None
+    phi: np.ndarray
+    phi_objective: float
+    phi_feasible: bool
+    points: np.ndarray
+    objectives: np.ndarray
+    stopped_by_deadline: bool = False
+    elapsed_ms: float = 0.0
+
+
+def factor_relaxation(U: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``phi = U[:n, n]`` and an ``n x n`` factor ``Phi`` with ``Phi Phi' = U[:n,:n] - phi phi'``.
+
+    The factor comes from an eigendecomposition; eigenvalues below ``EIGEN_CLIP`` times the
+    largest (in particular the small negative ones of an inexact solve) are set to zero, so
+    ``Phi`` may be rank deficient (zero when ``U`` has rank one).
+    """
+    U = np.asarray(U, dtype=float)
+    if U.shape != (n + 1, n + 1):
+        raise ProblemError(f"U: expected shape ({n + 1}, {n + 1}), got {U.shape}")
+    if not np.all(np.isfinite(U)):
+        raise ProblemError("U: entries must be finite")
+    phi = U[:n, n].copy()
+    # eigh reads one triangle only, so no symmetrisation is needed
+    w, V = np.linalg.eigh(U[:n, :n] - np.outer(phi, phi))
+    top = float(w[-1])
+    if not top > 0.0:
+        return phi, np.zeros((n, n))
+    w[w < EIGEN_CLIP * top] = 0.0
+    return phi, V * np.sqrt(w)
+
+
+@njit(cache=True)
+def _objective(u, Q_J, q_J, M, m, z):
+    n = u.shape[0]
+    value = 0.0
+    for i in range(n):
+        row = 2.0 * q_J[i]
+        for j in range(n):
+            row += Q_J[i, j] * u[j]
+        value += u[i] * row
+    lowest = np.inf
+    for k in range(m.shape[0]):
+        acc = z[k]
+        for i in range(n):
+            row = 2.0 * m[k, i]
+            for j in range(n):
+                row += M[k, i, j] * u[j]
+            acc += u[i] * row
+        if acc < lowest:
+            lowest = acc
+    if m.shape[0]:
+        value -= lowest
+    return value
+
+
+def objective_value(problem: DiscriminationProblem, u: np.ndarray) -> float:
+    """``f(u) = J(u) - min_k q_k(u)`` for one point, compiled (``problem.objective`` up to rounding).
+
+    On the hot path of the solvers: a few microseconds instead of the tens of an einsum.
+    """
+    terms = problem.terms
+    c = np.ascontiguousarray
+    return float(_objective(c(u, dtype=float), c(problem.Q_J), c(problem.q_J), c(terms.M), c(terms.m),
+                            c(terms.z)))
+
+
+@njit(cache=True)
+def _violation(u, Q_c, q_c, R, r, s):
+    n = u.shape[0]
+    worst = 0.0
+    for j in range(q_c.shape[0]):
+        acc = q_c[j]
+        for i in range(n):
+            acc += Q_c[j, i] * u[i]
+        worst = max(worst, abs(acc) - 1.0)
+    for l in range(s.shape[0]):
+        acc = s[l]
+        for i in range(n):
+            row = 2.0 * r[l, i]
+            for j in range(n):
+                row += R[l, i, j] * u[j]
+            acc += u[i] * row
+        worst = max(worst, 1.0 - acc)
+    return worst
+
+
+def violation_value(problem: DiscriminationProblem, u: np.ndarray) -> float:
+    """Largest constraint violation at ``u`` (``problem.constraint_violation`` up to rounding), compiled."""
+    sep = problem.separation
+    c = np.ascontiguousarray
+    return float(_violation(c(u, dtype=float), c(problem.Q_c), c(problem.q_c), c(sep.M), c(sep.m),
+                            c(sep.z)))
+
+
+class LineData:
+    """Everything of a problem that the line searches need, stacked once per problem.
+
+    ``h_k(u) = J(u) - q_k(u) = u'A_k u + 2 b_k'u + g_k`` with ``A_k = Q_J - P_k``,
+    ``b_k = q_J - p_k``, ``g_k = -c_k``; with no terms the single piece is ``J``.
+    """
+
+    def __init__(self, problem: DiscriminationProblem) -> None:
+        n = problem.n
+        terms = problem.terms
+        if len(terms):
+            self.A = problem.Q_J[None, :, :] - terms.M
+            self.b = problem.q_J[None, :] - terms.m
+            self.g = -terms.z.copy()
+        else:
+            self.A = problem.Q_J[None, :, :].copy()
+            self.b = problem.q_J[None, :].copy()
+            self.g = np.zeros(1)
+        self.K = self.A.shape[0]
+        # (n, K*n): one matmul gives d'A_k for every draw and piece
+        self.A_flat = np.ascontiguousarray(self.A.transpose(1, 0, 2).reshape(n, self.K * n))
+        self.A = np.ascontiguousarray(self.A)
+        self.b = np.ascontiguousarray(self.b)
+        self.Q_c = np.ascontiguousarray(problem.Q_c)
+        self.q_c = np.ascontiguousarray(problem.q_c)
+        sep = problem.separation
+        self.L = len(sep)
+        self.R = np.ascontiguousarray(sep.M)
+        self.r = np.ascontiguousarray(sep.m)
+        self.s = np.ascontiguousarray(sep.z)
+        self.R_flat = np.ascontiguousarray(self.R.transpose(1, 0, 2).reshape(n, self.L * n))
+        self.n = n
+
+    def line_minimum(self, u: np.ndarray, d: np.ndarray,
+                     sep_tol: float = SEPARATION_TOL) -> tuple[float, float]:
+        """Exact minimum of ``f`` along ``u + a d`` for a feasible ``u`` (one compiled call)."""
+        return _line_minimum_at(u, d, self.A, self.b, self.g, self.Q_c, self.q_c, self.R, self.r, self.s,
+                                sep_tol)
+
+    def pieces_at(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``A_k phi + b_k`` (K, n) and ``h_k(phi)`` (K,)."""
+        Aphi = self.A @ phi  # (K, n)
+        grad_half = Aphi + self.b
+        values = Aphi @ phi + 2.0 * self.b @ phi + self.g
+        return grad_half, values
+
+
+@njit(cache=True)
+def _real_roots(c2, c1, c0):
+    """Real roots of ``c2 x^2 + c1 x + c0`` (stable formula; NaN for missing roots)."""
+    if c2 == 0.0:
+        if c1 == 0.0:
+            return np.nan, np.nan
+        return -c0 / c1, np.nan
+    disc = c1 * c1 - 4.0 * c2 * c0
+    if disc < 0.0:
+        return np.nan, np.nan
+    sq = np.sqrt(disc)
+    qq = -0.5 * (c1 + (sq if c1 >= 0.0 else -sq))
+    if qq == 0.0:
+        return 0.0, np.nan
+    return qq / c2, c0 / qq
+
+
+@njit(cache=True)
+def _value(a, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol):
+    """``f`` at ``a`` on the current line, ``inf`` when ``a`` is infeasible."""
+    if not (a_lo <= a <= a_hi):
+        return np.inf
+    for l in range(sigma.shape[0]):
+        if (sigma[l] * a + tau[l]) * a + omega[l] < 1.0 - sep_tol:
+            return np.inf
+    fa = -np.inf
+    for k in range(alpha.shape[0]):
+        v = (alpha[k] * a + beta[k]) * a + gamma[k]
+        if v > fa:
+            fa = v
+    return fa
+
+
+@njit(cache=True)
+def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol):
+    """Exact minimum of ``max_k (alpha_k a^2 + beta_k a + gamma_k)`` over the feasible ``a`` of one line.
+
+    Feasible: ``a_lo <= a <= a_hi`` and ``sigma_l a^2 + tau_l a + omega_l >= 1 - sep_tol``.  The
+    candidates are ``a = 0``, the finite interval ends, the roots of every separation
+    constraint, the stationary points of the convex pieces (a stationary point of a concave
+    piece is never a minimiser of the maximum) and every crossing of two pieces.  A candidate
+    defined by piece ``k`` is evaluated only when ``h_k`` there does not exceed the best value so
+    far (``f >= h_k``): that skips most of them and changes nothing.  Ties go to the smaller
+    ``|a|``.  Returns ``(a, f)``, ``f = inf`` when no point is feasible.
+    """
+    K = gamma.shape[0]
+    L = omega.shape[0]
+    if not a_lo <= a_hi:
+        return 0.0, np.inf
+    best_a = 0.0
+    best_f = _value(0.0, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol)
+    for t in range(2 + 2 * L):
+        if t == 0:
+            a = a_lo
+        elif t == 1:
+            a = a_hi
+        else:
+            r1, r2 = _real_roots(sigma[(t - 2) // 2], tau[(t - 2) // 2], omega[(t - 2) // 2] - 1.0)
+            a = r1 if t % 2 == 0 else r2
+        if not np.isfinite(a):
+            continue
+        fa = _value(a, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol)
+        if fa < best_f or (fa == best_f and abs(a) < abs(best_a)):
+            best_f = fa
+            best_a = a
+    for k in range(K):
+        ak = alpha[k]
+        if ak > 0.0:
+            a = -beta[k] / (2.0 * ak)
+            if a_lo <= a <= a_hi and (ak * a + beta[k]) * a + gamma[k] <= best_f:
+                fa = _value(a, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol)
+                if fa < best_f or (fa == best_f and abs(a) < abs(best_a)):
+                    best_f = fa
+                    best_a = a
+    for k in range(K):
+        ak = alpha[k]
+        bk = beta[k]
+        gk = gamma[k]
+        for j in range(k + 1, K):
+            r1, r2 = _real_roots(ak - alpha[j], bk - beta[j], gk - gamma[j])
+            for t in range(2):
+                a = r1 if t == 0 else r2
+                if not (a_lo <= a <= a_hi):  # also rejects NaN
+                    continue
+                if (ak * a + bk) * a + gk > best_f:
+                    continue
+                fa = _value(a, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol)
+                if fa < best_f or (fa == best_f and abs(a) < abs(best_a)):
+                    best_f = fa
+                    best_a = a
+    return best_a, best_f
+
+
+@njit(cache=True)
+def _interval(e, g0, i):
+    """The polytope interval ``[a_lo, a_hi]`` of line ``i`` (``e = Q_c d``, ``g0 = Q_c phi + q_c``)."""
+    a_lo = -np.inf
+    a_hi = np.inf
+    for j in range(g0.shape[0]):
+        ej = e[i, j]
+        if ej > 0.0:
+            a_lo = max(a_lo, (-1.0 - g0[j]) / ej)
+            a_hi = min(a_hi, (1.0 - g0[j]) / ej)
+        elif ej < 0.0:
+            a_lo = max(a_lo, (1.0 - g0[j]) / ej)
+            a_hi = min(a_hi, (-1.0 - g0[j]) / ej)
+        elif abs(g0[j]) > 1.0:
+            a_lo = np.inf
+    return a_lo, a_hi
+
+
+@njit(cache=True)
+def _search_lines(directions, dA, grad_half, gamma, e, g0, dR, sep_half, omega, sep_tol, out_a, out_f):
+    """Exact minimisation of ``f`` along every line ``phi + a d`` (see the module docstring).
+
+    ``directions`` (D, n); ``dA`` (D, K*n) holds ``d'A_k``; ``grad_half`` (K, n) is
+    ``A_k phi + b_k`` and ``gamma`` (K,) is ``h_k(phi)``, so ``h_k(a) = alpha_k a^2 + beta_k a +
+    gamma_k`` with ``alpha_k = d'A_k d`` and ``beta_k = 2 d'(A_k phi + b_k)``.  ``e`` (D, J) is
+    ``Q_c d`` and ``g0`` (J,) is ``Q_c phi + q_c`` (clipped); ``dR``, ``sep_half``, ``omega`` are
+    the same for the separation constraints.  Writes the minimiser and the minimum of line ``i``
+    to ``out_a[i]`` and ``out_f[i]`` (``inf`` when the line has no feasible point); the search
+    itself is :func:`_search_one`.
+    """
+    D, n = directions.shape
+    K = gamma.shape[0]
+    L = omega.shape[0]
+    alpha = np.empty(K)
+    beta = np.empty(K)
+    sigma = np.empty(L)
+    tau = np.empty(L)
+    for i in range(D):
+        out_a[i] = 0.0
+        out_f[i] = np.inf
+        a_lo, a_hi = _interval(e, g0, i)
+        if not a_lo <= a_hi:
+            continue
+        for k in range(K):
+            acc = 0.0
+            bcc = 0.0
+            for j in range(n):
+                acc += dA[i, k * n + j] * directions[i, j]
+                bcc += grad_half[k, j] * directions[i, j]
+            alpha[k] = acc
+            beta[k] = 2.0 * bcc
+        for l in range(L):
+            acc = 0.0
+            bcc = 0.0
+            for j in range(n):
+                acc += dR[i, l * n + j] * directions[i, j]
+                bcc += sep_half[l, j] * directions[i, j]
+            sigma[l] = acc
+            tau[l] = 2.0 * bcc
+        out_a[i], out_f[i] = _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol)
+
+
+@njit(cache=True)
+def _quadratic_along(M, m, z, u, d):
+    """``(d'Md, 2 d'(Mu + m), u'Mu + 2m'u + z)``: the quadratic ``u'Mu + 2m'u + z`` along ``u + a d``."""
+    n = u.shape[0]
+    c2 = 0.0
+    c1 = 0.0
+    c0 = z
+    for i in range(n):
+        Md = 0.0
+        Mu = 0.0
+        for j in range(n):
+            Md += M[i, j] * d[j]
+            Mu += M[i, j] * u[j]
+        c2 += d[i] * Md
+        c1 += d[i] * (Mu + m[i])
+        c0 += u[i] * (Mu + 2.0 * m[i])
+    return c2, 2.0 * c1, c0
+
+
+@njit(cache=True)
+def _line_minimum_at(u, d, A, b, g, Q_c, q_c, R, r, s, sep_tol):
+    """Exact minimum of ``f`` along ``u + a d`` from the raw data (``A_k, b_k, g_k`` of :class:`LineData`)."""
+    K = g.shape[0]
+    L = s.shape[0]
+    J = q_c.shape[0]
+    alpha = np.empty(K)
+    beta = np.empty(K)
+    gamma = np.empty(K)
+    for k in range(K):
+        alpha[k], beta[k], gamma[k] = _quadratic_along(A[k], b[k], g[k], u, d)
+    sigma = np.empty(L)
+    tau = np.empty(L)
+    omega = np.empty(L)
+    for l in range(L):
+        sigma[l], tau[l], omega[l] = _quadratic_along(R[l], r[l], s[l], u, d)
+    e = np.empty((1, J))
+    g0 = np.empty(J)
+    for j in range(J):
+        acc_e = 0.0
+        acc_g = q_c[j]
+        for i in range(u.shape[0]):
+            acc_e += Q_c[j, i] * d[i]
+            acc_g += Q_c[j, i] * u[i]
+        e[0, j] = acc_e
+        g0[j] = min(1.0, max(-1.0, acc_g))  # u is feasible: clip its round-off
+    a_lo, a_hi = _interval(e, g0, 0)
+    return _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol)
+
+
+class _Centre:
+    """What the lines through one ``phi`` share: the pieces and the rows evaluated at ``phi``."""
+
+    def __init__(self, problem: DiscriminationProblem, data: LineData, phi: np.ndarray,
+                 clip_tol: float, sep_tol: float) -> None:
+        self.grad_half, self.gamma = data.pieces_at(phi)
+        self.objective = float(self.gamma.max())
+        g0 = data.Q_c @ phi + data.q_c
+        violation = float(np.max(np.abs(g0))) - 1.0 if g0.size else -1.0
+        self.feasible = violation <= clip_tol
+        # rows phi meets up to clip_tol count as met: then a = 0 lies in every interval
+        self.g0 = np.where(np.abs(g0) <= 1.0 + clip_tol, np.clip(g0, -1.0, 1.0), g0)
+        if data.L:
+            Rphi = data.R @ phi
+            self.sep_half = Rphi + data.r
+            self.omega = Rphi @ phi + 2.0 * data.r @ phi + data.s
+            self.feasible = self.feasible and float(self.omega.min()) >= 1.0 - sep_tol
+        else:
+            self.sep_half = np.zeros((0, data.n))
+            self.omega = np.zeros(0)
+
+
+def _check_draws(n_draws) -> int:
+    if isinstance(n_draws, bool) or not isinstance(n_draws, (int, np.integer)) or n_draws < 0:
+        raise ProblemError(f"n_draws: expected a non-negative integer, got {n_draws!r}")
+    return int(n_draws)
+
+
+def _generator(rng) -> np.random.Generator:
+    return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+
+
+def _collect(problem, phi, centre, directions, a_best, f_best, n_done, stopped, start):
+    lines = np.flatnonzero(f_best[:n_done] < np.inf)
+    objectives = f_best[lines]
+    labels = lines
+    if centre.feasible:
+        objectives = np.concatenate(([centre.objective], objectives))
+        labels = np.concatenate(([-1], labels))
+    order = np.argsort(objectives, kind="stable")
+    objectives = objectives[order]
+    labels = labels[order]
+    # phi has the label -1 and a = 0; a_best/directions of the lines otherwise
+    if lines.size:
+        steps = np.where(labels >= 0, a_best[labels], 0.0)
+        points = phi + steps[:, None] * directions[np.maximum(labels, 0)]
+    else:
+        points = np.repeat(phi[None, :], labels.size, axis=0)
+    if objectives.size:
+        u, best = points[0].copy(), int(labels[0])
+        # the objective at the point itself (the line's value differs only by rounding)
+        obj = objective_value(problem, u)
+    else:
+        u, obj, best = None, float("inf"), None
+    return RandomizationResult(
+        u=u, objective=obj, n_draws=n_done, n_feasible_draws=int(lines.size), best_draw=best,
+        phi=phi, phi_objective=centre.objective, phi_feasible=centre.feasible, points=points,
+        objectives=objectives, stopped_by_deadline=stopped,
+        elapsed_ms=1e3 * (time.perf_counter() - start),
+    )
+
+
+def line_minimum(problem: DiscriminationProblem, phi: np.ndarray, direction: np.ndarray, *,
+                 clip_tol: float = CLIP_TOL, sep_tol: float = SEPARATION_TOL) -> tuple[float, float]:
+    """Exact minimum of ``f(phi + a d)`` over the feasible ``a`` (Step 2 of Algorithm 1, one line).
+
+    Returns ``(a, f)``; ``f`` is ``inf`` (and ``a`` 0) when the line has no feasible point.
+    """
+    phi = np.asarray(phi, dtype=float)
+    d = np.asarray(direction, dtype=float).reshape(1, -1)
+    if phi.shape != (problem.n,) or d.shape != (1, problem.n):
+        raise ProblemError(f"phi, direction: expected vectors of length {problem.n}")
+    data = LineData(problem)
+    centre = _Centre(problem, data, phi, clip_tol, sep_tol)
+    a = np.zeros(1)
+    f = np.full(1, np.inf)
+    _search_lines(d, d @ data.A_flat, centre.grad_half, centre.gamma, d @ data.Q_c.T, centre.g0,
+                  d @ data.R_flat, centre.sep_half, centre.omega, sep_tol, a, f)
+    return float(a[0]), float(f[0])
+
+
+def randomize(problem: DiscriminationProblem, U: np.ndarray, n_draws: int,
+              rng: np.random.Generator | int | None = 0, *, deadline: float | None = None,
+              chunk: int = 16, clip_tol: float = CLIP_TOL, sep_tol: float = SEPARATION_TOL,
+              line_data: LineData | None = None) -> RandomizationResult:
+    """Algorithm 1 (Section 4) with exact line searches, batched over draws.
+
+    Parameters
+    ----------
+    problem
+        The nonconvex problem (13) (or (4) with (11)/(12)) as :class:`DiscriminationProblem`.
+    U
+        A solution of the relaxation (14), shape ``(n+1, n+1)``.
+    n_draws
+        Number of Gaussian draws ``xi`` (lines searched).
+    rng
+        A ``numpy.random.Generator`` or a seed; the ``n_draws x n`` draws are taken at once, in
+        the order :func:`randomize_reference` takes them one by one, so a seed fixes the run.
+    deadline
+        A ``time.perf_counter()`` value; when given, the lines are searched in chunks of
+        ``chunk`` draws and the search stops after the chunk that passes it.
+    clip_tol, sep_tol
+        Tolerances of the feasibility of ``phi`` for the polytope and of candidates for the
+        separation constraints (see the module constants).
+    line_data
+        Precomputed :class:`LineData` of ``problem`` (built here if None).
+
+    Returns
+    -------
+    RandomizationResult
+    """
+    start = time.perf_counter()
+    n_draws = _check_draws(n_draws)
+    data = LineData(problem) if line_data is None else line_data
+    phi, Phi = factor_relaxation(U, problem.n)
+    centre = _Centre(problem, data, phi, clip_tol, sep_tol)
+    directions = _generator(rng).standard_normal((n_draws, problem.n)) @ Phi.T
+    a_best = np.zeros(n_draws)
+    f_best = np.full(n_draws, np.inf)
+    step = n_draws if deadline is None else max(1, int(chunk))
+    done = 0
+    stopped = False
+    while done < n_draws:
+        stop = min(n_draws, done + step)
+        d = directions[done:stop]
+        _search_lines(d, d @ data.A_flat, centre.grad_half, centre.gamma, d @ data.Q_c.T, centre.g0,
+                      d @ data.R_flat, centre.sep_half, centre.omega, sep_tol,
+                      a_best[done:stop], f_best[done:stop])
+        done = stop
+        if deadline is not None and done < n_draws and time.perf_counter() > deadline:
+            stopped = True
+            break
+    return _collect(problem, phi, centre, directions, a_best, f_best, done, stopped, start)
+
+
+def randomize_reference(problem: DiscriminationProblem, U: np.ndarray, n_draws: int,
+                        rng: np.random.Generator | int | None = 0, *, clip_tol: float = CLIP_TOL,
+                        sep_tol: float = SEPARATION_TOL) -> RandomizationResult:
+    """The same algorithm as :func:`randomize`, one draw at a time in plain Python (slow path).
+
+    Every candidate of a line is evaluated with the problem's own objective and constraint
+    functions (no pruning, no shared coefficients), so this is also an independent check.
+    """
+    start = time.perf_counter()
+    n_draws = _check_draws(n_draws)
+    n = problem.n
+    data = LineData(problem)
+    phi, Phi = factor_relaxation(U, n)
+    centre = _Centre(problem, data, phi, clip_tol, sep_tol)
+    generator = _generator(rng)
+    terms = problem.terms
+    sep = problem.separation
+    g0 = centre.g0
+    directions = np.zeros((n_draws, n))
+    a_best = np.zeros(n_draws)
+    f_best = np.full(n_draws, np.inf)
+
+    def line(M, m, z, d):  # coefficients of u'Mu + 2m'u + z along phi + a d
+        return float(d @ M @ d), float(2.0 * d @ (M @ phi + m)), float(phi @ M @ phi + 2.0 * m @ phi + z)
+
+    def roots(c2, c1, c0):
+        if c2 == 0.0:
+            return [] if c1 == 0.0 else [-c0 / c1]
+        disc = c1 * c1 - 4.0 * c2 * c0
+        if disc < 0.0:
+            return []
+        sq = np.sqrt(disc)
+        qq = -0.5 * (c1 + (sq if c1 >= 0.0 else -sq))
+        return [0.0] if qq == 0.0 else [qq / c2, c0 / qq]
+
+    for i in range(n_draws):
+        d = Phi @ generator.standard_normal(n)
+        directions[i] = d
+        a_lo, a_hi = -np.inf, np.inf
+        for j in range(problem.Q_c.shape[0]):
+            e = float(problem.Q_c[j] @ d)
+            if e > 0.0:
+                a_lo, a_hi = max(a_lo, (-1.0 - g0[j]) / e), min(a_hi, (1.0 - g0[j]) / e)
+            elif e < 0.0:
+                a_lo, a_hi = max(a_lo, (1.0 - g0[j]) / e), min(a_hi, (-1.0 - g0[j]) / e)
+            elif abs(g0[j]) > 1.0:
+                a_lo = np.inf
+        if not a_lo <= a_hi:
+            continue
+        if len(terms):
+            pieces = [line(problem.Q_J - terms.M[k], problem.q_J - terms.m[k], -terms.z[k], d)
+                      for k in range(len(terms))]
+        else:
+            pieces = [line(problem.Q_J, problem.q_J, 0.0, d)]
+        candidates = [0.0] + [x for x in (a_lo, a_hi) if np.isfinite(x)]
+        for l in range(len(sep)):
+            c2, c1, c0 = line(sep.M[l], sep.m[l], sep.z[l], d)
+            candidates += roots(c2, c1, c0 - 1.0)
+        for k, (a2, a1, a0) in enumerate(pieces):
+            if a2 > 0.0:
+                candidates.append(-a1 / (2.0 * a2))
+            for b2, b1, b0 in pieces[k + 1:]:
+                candidates += roots(a2 - b2, a1 - b1, a0 - b0)
+        best_f, best_a = np.inf, 0.0
+        for a in candidates:
+            if not a_lo <= a <= a_hi:
+                continue
+            u = phi + a * d
+            if len(sep) and float(sep.values(u).min()) < 1.0 - sep_tol:
+                continue
+            fa = float(problem.objective(u))
+            if fa < best_f or (fa == best_f and abs(a) < abs(best_a)):
+                best_f, best_a = fa, a
+        a_best[i] = best_a
+        f_best[i] = best_f
+    return _collect(problem, phi, centre, directions, a_best, f_best, n_draws, False, start)

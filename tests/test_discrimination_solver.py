@@ -1,0 +1,269 @@
+"""solve_discrimination: afdmpc.solvers.discrimination_solver."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.signal
+from scipy.optimize import minimize
+
+from afdmpc.errors import SettingsError
+from afdmpc.settings import SolveMethod
+from afdmpc.solvers import discrimination_solver as ds
+from afdmpc.solvers.discrimination_solver import solve_discrimination
+from afdmpc.solvers.global_ import variable_bounds
+from afdmpc.solvers.problem import DiscriminationProblem, SolveStatus
+from afdmpc.solvers.refine import refine
+from afdmpc.solvers.sdp import SDPStatus, failed_solution, solve_sdp
+
+
+def random_problem(rng, n=4, K=3, L=0):
+    M = rng.standard_normal((n, n))
+    Q_J = M.T @ M * rng.uniform(0.1, 2.0)
+    terms = []
+    for _ in range(K):
+        B = rng.standard_normal((n, n))
+        terms.append((B.T @ B * rng.uniform(0.2, 2.0), rng.standard_normal(n), rng.standard_normal()))
+    separation = []
+    for _ in range(L):
+        B = rng.standard_normal((n, n))
+        separation.append((B.T @ B, 0.1 * rng.standard_normal(n), rng.uniform(-1.0, 0.5)))
+    return DiscriminationProblem(Q_J=Q_J, q_J=rng.standard_normal(n), terms=terms,
+                                 Q_c=np.eye(n) / rng.uniform(0.5, 2.0, n)[:, None],
+                                 q_c=rng.uniform(-0.3, 0.3, n), separation=separation)
+
+
+def _actuator(zeta, omega, Ts=0.01):
+    A = np.array([[0.0, 1.0], [-omega**2, -2.0 * zeta * omega]])
+    B = np.array([[0.0], [omega**2]])
+    Ad, Bd, Cd, _, _ = scipy.signal.cont2discrete((A, B, np.array([[1.0, 0.0]]), np.zeros((1, 1))), Ts)
+    return Ad, Bd[:, 0], Cd[0]
+
+
+def _lifted(Ad, Bd, Cd, T):
+    g = np.zeros(T)
+    for i in range(1, T):
+        g[i] = Cd @ np.linalg.matrix_power(Ad, i - 1) @ Bd
+    G = np.array([[g[i - j] if i >= j else 0.0 for j in range(T)] for i in range(T)])
+    F = np.array([Cd @ np.linalg.matrix_power(Ad, k) for k in range(T)])
+    return F, G
+
+
+def example_like_problem(rng, T=10):
+    """The paper's example (13) at one step: two pitch actuators, T_b = T_f = 10, |u| <= 2."""
+    F1, G1 = _lifted(*_actuator(0.6, 11.11), T)
+    F2, G2 = _lifted(*_actuator(0.45, 5.73), T)
+    Gamma = G1 - G2
+    past = rng.uniform(-2.0, 2.0, T)
+    terms = []
+    for i in range(1, T + 1):
+        Psi = np.zeros((T, T))
+        Psi[i - 1:, :T - i + 1] = np.eye(T - i + 1)
+        psi = np.zeros(T)
+        psi[:i - 1] = past[T - i + 1:]
+        GP, gp = Gamma @ Psi, Gamma @ psi
+        terms.append((GP.T @ GP, GP.T @ gp, gp @ gp))
+    x = np.array([rng.uniform(-0.5, 1.5), rng.uniform(-10.0, 10.0)])
+    return DiscriminationProblem(Q_J=G1.T @ G1, q_J=G1.T @ (F1 @ x - 1.0), terms=terms,
+                                 Q_c=np.eye(T) / 2.0, q_c=np.zeros(T))
+
+
+def _bound_ok(res):
+    return res.lower_bound is None or res.lower_bound <= res.objective + 1e-7 * (1.0 + abs(res.objective))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_bound_never_above_objective_and_refined_never_worse(seed):
+    rng = np.random.default_rng(seed)
+    problem = example_like_problem(rng) if seed < 3 else random_problem(rng, n=5, K=4, L=int(seed % 3 == 0))
+    sdr = solve_discrimination(problem, method="sdr", n_draws=30, seed=seed)
+    ref = solve_discrimination(problem, method="refined", n_draws=30, seed=seed)
+    for res in (sdr, ref):
+        assert res.u is not None
+        assert problem.constraint_violation(res.u) <= 1e-7
+        assert res.objective == pytest.approx(float(problem.objective(res.u)), rel=1e-12, abs=1e-12)
+        assert res.lower_bound is not None and _bound_ok(res)
+        assert res.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL)
+        assert set(res.timings) >= {"sdp", "randomization", "refine", "total"}
+    assert ref.objective <= sdr.objective + 1e-12 * (1.0 + abs(sdr.objective))
+    assert sdr.method == "sdr" and ref.method == "refined"
+    assert sdr.lower_bound == ref.lower_bound
+
+
+def test_rank_one_relaxation_gives_the_exact_optimum():
+    # a convex problem (no terms, Q_J positive definite): the relaxation is tight and has rank one
+    rng = np.random.default_rng(11)
+    M = rng.standard_normal((4, 4))
+    Q_J = M.T @ M + 0.5 * np.eye(4)
+    q_J = 3.0 * rng.standard_normal(4)
+    problem = DiscriminationProblem(Q_J=Q_J, q_J=q_J, Q_c=np.eye(4))
+    res = solve_discrimination(problem, method="sdr")
+    qp = minimize(lambda u: u @ Q_J @ u + 2 * q_J @ u, np.zeros(4), jac=lambda u: 2 * (Q_J @ u + q_J),
+                  bounds=[(-1.0, 1.0)] * 4, method="L-BFGS-B", options={"ftol": 1e-15, "gtol": 1e-12})
+    assert res.rank == 1 and res.status is SolveStatus.OPTIMAL
+    assert res.n_draws == 0 and res.info.get("rank_one")
+    np.testing.assert_allclose(res.u, qp.x, atol=1e-6)
+    assert res.objective == pytest.approx(qp.fun, abs=1e-8)
+    assert res.relative_gap <= ds.OPTIMALITY_GAP
+
+
+def test_infeasible_relaxation():
+    problem = DiscriminationProblem(Q_J=np.eye(2), q_J=np.zeros(2), Q_c=np.eye(2),
+                                    separation=[(np.zeros((2, 2)), np.zeros(2), 0.0)])  # 0 >= 1
+    res = solve_discrimination(problem)
+    assert res.status is SolveStatus.INFEASIBLE and res.u is None
+
+
+def test_no_feasible_point_and_its_cure_by_draws():
+    # min 0 subject to u^2 >= 1 on |u| <= 1: the relaxation's centre phi = 0 is infeasible
+    problem = DiscriminationProblem(Q_J=np.zeros((1, 1)), q_J=np.zeros(1), Q_c=np.eye(1),
+                                    separation=[(np.eye(1), np.zeros(1), 0.0)])
+    none = solve_discrimination(problem, method="sdr", n_draws=0)
+    if none.rank == 1:  # a backend that lands on a vertex finds the point without draws
+        assert none.status is SolveStatus.OPTIMAL
+    else:
+        assert none.status is SolveStatus.NO_FEASIBLE_POINT and none.u is None
+        assert none.lower_bound is not None
+    some = solve_discrimination(problem, method="sdr", n_draws=5)
+    assert some.status is SolveStatus.OPTIMAL
+    assert abs(some.u[0]) == pytest.approx(1.0, abs=1e-9)
+
+
+def _suboptimal_instance():
+    for seed in range(50):
+        problem = random_problem(np.random.default_rng(1000 + seed), n=5, K=4)
+        res = solve_discrimination(problem, method="sdr", n_draws=40)
+        if res.status is SolveStatus.SUBOPTIMAL and res.relative_gap > 1e-2:
+            return problem
+    raise AssertionError("no instance with a gap found")
+
+
+def test_time_limit_stops_the_draws():
+    problem = _suboptimal_instance()
+    res = solve_discrimination(problem, method="refined", n_draws=200, time_budget_ms=1e-6)
+    assert res.status is SolveStatus.TIME_LIMIT
+    assert res.u is not None and problem.constraint_violation(res.u) <= 1e-7
+    assert res.n_draws < 200
+    assert _bound_ok(res)
+
+
+def test_failed_relaxation(monkeypatch):
+    def failing(data, solver="fast", **options):
+        return failed_solution(SDPStatus.FAILED, solver, "forced")
+
+    monkeypatch.setattr(ds, "solve_sdp", failing)
+    problem = random_problem(np.random.default_rng(2))
+    res = solve_discrimination(problem, sdp_fallback=None)
+    assert res.status is SolveStatus.FAILED and res.u is None
+    res = solve_discrimination(problem)  # the fallback backend fails too here
+    assert res.status is SolveStatus.FAILED and "sdp_first_status" in res.info
+
+
+def test_fallback_backend_rescues_a_failed_solve(monkeypatch):
+    def fast_fails(data, solver="fast", **options):
+        if solver == "fast":
+            return failed_solution(SDPStatus.FAILED, solver, "forced")
+        return solve_sdp(data, solver, **options)
+
+    monkeypatch.setattr(ds, "solve_sdp", fast_fails)
+    problem = random_problem(np.random.default_rng(3))
+    res = solve_discrimination(problem)
+    assert res.u is not None and res.info["sdp_solver"] == "clarabel"
+    assert res.info["sdp_first_status"] == "failed"
+
+
+def test_numerical_trouble_never_raises(monkeypatch):
+    def broken(*args, **kwargs):
+        raise FloatingPointError("forced")
+
+    problem = _suboptimal_instance()  # not rank one: the randomisation runs
+    monkeypatch.setattr(ds, "randomize", broken)
+    res = solve_discrimination(problem)
+    assert res.status is SolveStatus.FAILED and res.u is None and "error" in res.info
+    assert res.lower_bound is not None
+
+
+def test_a_bound_above_the_objective_is_dropped(monkeypatch):
+    def wrong_bound(data, solver="fast", **options):
+        sol = solve_sdp(data, solver, **options)
+        return dataclasses.replace(sol, lower_bound=sol.lower_bound + 100.0)
+
+    monkeypatch.setattr(ds, "solve_sdp", wrong_bound)
+    problem = random_problem(np.random.default_rng(5))
+    res = solve_discrimination(problem)
+    assert res.lower_bound is None and "lower_bound" in res.info
+    assert res.status is not SolveStatus.OPTIMAL
+
+
+def test_same_seed_same_result():
+    problem = random_problem(np.random.default_rng(6), n=5, K=4)
+    a = solve_discrimination(problem, seed=3)
+    b = solve_discrimination(problem, seed=3)
+    c = solve_discrimination(problem, rng=np.random.default_rng(3), seed=99)
+    for other in (b, c):
+        np.testing.assert_array_equal(a.u, other.u)
+        assert a.objective == other.objective and a.status is other.status
+
+
+def test_separation_constraints_are_met():
+    rng = np.random.default_rng(7)
+    problem = random_problem(rng, n=4, K=2, L=2)
+    res = solve_discrimination(problem, n_draws=40)
+    assert res.u is not None
+    assert float(problem.separation.values(res.u).min()) >= 1.0 - 1e-7
+
+
+def test_tightened_relaxation_and_clarabel_backend():
+    problem = random_problem(np.random.default_rng(8), n=4, K=3)
+    plain = solve_discrimination(problem, method="sdr")
+    tight = solve_discrimination(problem, method="sdr", tighten=True)
+    clar = solve_discrimination(problem, method="sdr", sdp_solver="clarabel")
+    for res in (plain, tight, clar):
+        assert res.lower_bound is not None and _bound_ok(res)
+    assert tight.lower_bound >= plain.lower_bound - 1e-6 * (1.0 + abs(plain.lower_bound))
+    assert clar.lower_bound == pytest.approx(plain.lower_bound, rel=1e-5, abs=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_global_agrees_with_multistart_refinement(seed):
+    pytest.importorskip("pyscipopt")
+    rng = np.random.default_rng(50 + seed)
+    problem = random_problem(rng, n=int(rng.integers(2, 5)), K=int(rng.integers(1, 4)))
+    res = solve_discrimination(problem, method="global")
+    assert res.method == "global" and res.status is SolveStatus.OPTIMAL
+    assert _bound_ok(res) and res.lower_bound is not None
+    lo, hi = variable_bounds(problem)
+    best = np.inf
+    for _ in range(300):  # refinement from random feasible starts (the polytope is a box here)
+        best = min(best, refine(problem, rng.uniform(lo, hi)).objective)
+    scale = 1.0 + abs(best)
+    assert res.objective <= best + 1e-7 * scale
+    assert res.objective >= best - 1e-5 * scale
+    # and the SDP-based methods never claim a bound above the global optimum
+    sdr = solve_discrimination(problem, method="refined")
+    assert sdr.lower_bound <= res.objective + 1e-6 * scale
+    assert sdr.objective >= res.objective - 1e-6 * scale
+
+
+def test_user_errors():
+    problem = random_problem(np.random.default_rng(9))
+    with pytest.raises(SettingsError, match="^method:"):
+        solve_discrimination(problem, method="exact")
+    with pytest.raises(SettingsError, match="^n_draws:"):
+        solve_discrimination(problem, n_draws=-1)
+    with pytest.raises(SettingsError, match="^time_budget_ms:"):
+        solve_discrimination(problem, time_budget_ms=0.0)
+    with pytest.raises(SettingsError, match="^n_starts:"):
+        solve_discrimination(problem, n_starts=0)
+    with pytest.raises(SettingsError, match="^max_refine_iter:"):
+        solve_discrimination(problem, max_refine_iter=-2)
+    with pytest.raises(SettingsError, match="^rng:"):
+        solve_discrimination(problem, rng=3)
+    with pytest.raises(SettingsError, match="^seed:"):
+        solve_discrimination(problem, seed=-5)
+    with pytest.raises(SettingsError, match="^problem:"):
+        solve_discrimination("not a problem")
+    # the settings enum is accepted as well as its value
+    assert solve_discrimination(problem, method=SolveMethod.SDR).method == "sdr"
