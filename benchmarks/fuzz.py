@@ -19,7 +19,8 @@ It prints the counts of cases and steps, of exceptions that escaped ``step`` (wi
 reproducers: rerun one with ``--only-case``), of inputs out of bounds and of non-finite inputs
 (all three must be 0), then the statuses and fallbacks by controller kind.
 
-Run: ``python benchmarks/fuzz.py --cases 700 --steps-per-case 15 --seed 0``.
+Run: ``python benchmarks/fuzz.py --cases 700 --steps-per-case 15 --seed 0`` (``--global-share 0.03``
+adds SCIP under short budgets; ``--only-case i`` reruns case ``i`` step by step).
 """
 
 from __future__ import annotations
@@ -118,7 +119,8 @@ def random_bank(rng: np.random.Generator) -> tuple[ModelBank, str]:
     return ModelBank.from_models([random_model(rng, f"m{i}") for i in range(N)]), "finite"
 
 
-def random_settings(rng: np.random.Generator, N: int, misbehaving: bool) -> ControllerSettings:
+def random_settings(rng: np.random.Generator, N: int, misbehaving: bool,
+                    global_share: float = 0.0) -> ControllerSettings:
     kind = KINDS[int(rng.integers(len(KINDS)))]
     window = int(rng.integers(2, 5))
     horizon = int(rng.integers(window, 7))
@@ -138,7 +140,7 @@ def random_settings(rng: np.random.Generator, N: int, misbehaving: bool) -> Cont
         y_max = rng.uniform(-1.0, 3.0)
     method = "sdr" if rng.random() < 0.4 else "refined"
     time_budget = None if rng.random() < 0.6 else float(np.exp(rng.uniform(math.log(0.05), math.log(50.0))))
-    if not misbehaving and rng.random() < 0.03:  # SCIP, only under a short budget
+    if not misbehaving and rng.random() < global_share:  # SCIP, only under a short budget
         method, time_budget = "global", float(rng.uniform(20.0, 100.0))
     return ControllerSettings(
         kind=kind, window=window, horizon=horizon,
@@ -160,6 +162,41 @@ def random_settings(rng: np.random.Generator, N: int, misbehaving: bool) -> Cont
 
 
 # ------------------------------------------------------------------------------------------------
+# the real solvers, with a record of what they raise (the controller catches it; we count it)
+@dataclass
+class Context:
+    seed: int = 0
+    ctrl: Controller | None = None
+    raised: list[tuple[str, str]] = field(default_factory=list)  # (exception type, where)
+
+
+CONTEXT = Context()
+
+
+def _record(exc: BaseException, solver: str) -> None:
+    t = CONTEXT.ctrl.t if CONTEXT.ctrl is not None else -1
+    CONTEXT.raised.append((f"{solver}: {type(exc).__module__}.{type(exc).__name__}",
+                           f"case seed={CONTEXT.seed} step={t}: {str(exc)[:80]}"))
+
+
+def real_solve(problem, **kwargs):
+    """:func:`solve_discrimination`, recording what it raises before re-raising it."""
+    try:
+        return solve_discrimination(problem, **kwargs)
+    except BaseException as exc:
+        _record(exc, f"solve_discrimination(sdp_solver={kwargs.get('sdp_solver')!r})")
+        raise
+
+
+def real_qp(step):
+    try:
+        return solve_tracking_qp(step)
+    except BaseException as exc:
+        _record(exc, "solve_tracking_qp")
+        raise
+
+
+# ------------------------------------------------------------------------------------------------
 # solvers that misbehave
 class MisbehavingDiscrimination:
     """Calls the real solver, then, with probability ``rate``, spoils what it returns (or raises)."""
@@ -170,7 +207,7 @@ class MisbehavingDiscrimination:
 
     def __call__(self, problem, **kwargs):
         if self.rng.random() >= self.rate:
-            return solve_discrimination(problem, **kwargs)
+            return real_solve(problem, **kwargs)
         what = self.behaviours[int(self.rng.integers(len(self.behaviours)))]
         self.taken[what] += 1
         n = problem.n
@@ -187,14 +224,14 @@ class MisbehavingDiscrimination:
                     arr[...] = np.nan  # a solver that scribbles over its input
                 except (ValueError, TypeError):
                     pass
-            return solve_discrimination(problem, **kwargs)
+            return solve_discrimination(problem, **kwargs)  # on spoilt data: not the solver's fault
         if what == "sleep":
             budget = kwargs.get("time_budget_ms") or 1.0
             time.sleep(min(2.0 * budget, 20.0) * 1e-3)
-            res = solve_discrimination(problem, **kwargs)
+            res = real_solve(problem, **kwargs)
             return res if self.rng.random() < 0.5 else DiscriminationResult(
                 None, math.nan, None, SolveStatus.TIME_LIMIT, "sdr")
-        res = solve_discrimination(problem, **kwargs)
+        res = real_solve(problem, **kwargs)
         u = res.u if res.u is not None else np.zeros(n)
         status = SolveStatus.SUBOPTIMAL
         obj, lb = res.objective, res.lower_bound
@@ -241,7 +278,7 @@ class MisbehavingQP:
 
     def __call__(self, step):
         if self.rng.random() >= self.rate:
-            return solve_tracking_qp(step)
+            return real_qp(step)
         what = self.behaviours[int(self.rng.integers(len(self.behaviours)))]
         self.taken[what] += 1
         n = step.Q_J.shape[0]
@@ -265,8 +302,8 @@ class MisbehavingQP:
             return solve_tracking_qp(step)
         if what == "sleep":
             time.sleep(2e-3)
-            return solve_tracking_qp(step)
-        res = solve_tracking_qp(step)
+            return real_qp(step)
+        res = real_qp(step)
         u = res.u if res.u is not None else np.zeros(n)
         if what == "nan_u":
             u = np.full(n, np.nan)
@@ -315,15 +352,16 @@ def _is_missing(y) -> bool:
     return y is None or not np.isfinite(float(y))
 
 
-def run_case(seed: int, steps: int, misbehave_share: float, verbose: bool = False) -> CaseOutcome:
+def run_case(seed: int, steps: int, misbehave_share: float, global_share: float = 0.0,
+             verbose: bool = False) -> CaseOutcome:
     """Draw one case from ``seed`` and run it; every violation of the promise is recorded."""
     rng = np.random.default_rng(seed)
     out = CaseOutcome()
     bank, bank_kind = random_bank(rng)
     misbehaving = rng.random() < misbehave_share
-    s = random_settings(rng, bank.N, misbehaving)
+    s = random_settings(rng, bank.N, misbehaving, global_share)
     out.kind, out.bank, out.misbehaving = s.kind.value, bank_kind, misbehaving
-    solve_fn = qp_fn = None
+    solve_fn, qp_fn = real_solve, real_qp
     if misbehaving:
         solver_rng = np.random.default_rng(rng.integers(2**63))
         which = rng.random()
@@ -334,6 +372,7 @@ def run_case(seed: int, steps: int, misbehave_share: float, verbose: bool = Fals
             qp_fn = MisbehavingQP(solver_rng, rng.uniform(0.2, 1.0), QP_MISBEHAVIOURS)
     try:
         ctrl = Controller(bank, s, solve_fn=solve_fn, qp_fn=qp_fn)
+        CONTEXT.seed, CONTEXT.ctrl = seed, ctrl
     except AfdmpcError as exc:  # a bank the settings cannot serve: a user error, reported as such
         out.rejected = f"{type(exc).__name__}: {exc}"
         return out
@@ -397,7 +436,7 @@ def run_case(seed: int, steps: int, misbehave_share: float, verbose: bool = Fals
         if rng.random() < p_corrupt:
             y = CORRUPTIONS[int(rng.choice(len(CORRUPTIONS), p=CORRUPTION_P))]
     for fn in (solve_fn, qp_fn):
-        if fn is not None:
+        if hasattr(fn, "taken"):
             out.misbehaviours.update({f"{type(fn).__name__[11:]}:{k}": v for k, v in fn.taken.items()})
     return out
 
@@ -410,6 +449,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--misbehave-share", type=float, default=0.3,
                         help="share of the cases whose solvers misbehave (default 0.3)")
+    parser.add_argument("--global-share", type=float, default=0.0,
+                        help="share of the cases with the real solvers that use method 'global' (SCIP)"
+                             " under a budget of 20-100 ms (default 0: SCIP writes to stdout)")
     parser.add_argument("--only-case", type=int, default=None,
                         help="rerun one case (its index) verbosely, e.g. a reproducer")
     parser.add_argument("--show", type=int, default=5, help="reproducers printed per kind of failure")
@@ -418,7 +460,7 @@ def main(argv: list[str] | None = None) -> int:
     case_seeds = np.random.SeedSequence(args.seed).generate_state(args.cases, dtype=np.uint32)
     if args.only_case is not None:
         seed = int(case_seeds[args.only_case])
-        out = run_case(seed, args.steps_per_case, args.misbehave_share, verbose=True)
+        out = run_case(seed, args.steps_per_case, args.misbehave_share, args.global_share, verbose=True)
         print(f"case {args.only_case} (seed {seed}): kind {out.kind}, bank {out.bank}, {out.steps} steps, "
               f"rejected: {out.rejected or 'no'}")
         for line in out.exceptions + out.out_of_bounds + out.non_finite + out.bad_enum:
@@ -435,7 +477,7 @@ def main(argv: list[str] | None = None) -> int:
     n_cases = 0
     n_misbehaving_steps = 0
     for index, seed in enumerate(case_seeds):
-        out = run_case(int(seed), args.steps_per_case, args.misbehave_share)
+        out = run_case(int(seed), args.steps_per_case, args.misbehave_share, args.global_share)
         if out.rejected:
             rejected.append(f"case {index}: {out.rejected}")
             continue
@@ -483,6 +525,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{'kind':16s}" + "".join(f"{n:>14s}" for n in fallback_names))
         for kind in KINDS:
             print(f"{kind:16s}" + "".join(f"{fallbacks[bad, kind][n]:14d}" for n in fallback_names))
+    raised = Counter(kind for kind, _ in CONTEXT.raised)
+    print(f"\nexceptions raised inside the real solvers, caught by the controller: {len(CONTEXT.raised)}")
+    for kind, count in raised.most_common():
+        first = [where for k, where in CONTEXT.raised if k == kind][: min(args.show, 3)]
+        print(f"  {count:5d}  {kind}")
+        for where in first:
+            print(f"           e.g. {where}")
     print("\nmessages of the FAILED steps with the real solvers (numbers as #)")
     for text, count in honest_failures.most_common(args.show):
         print(f"  {count:5d}  {text}")

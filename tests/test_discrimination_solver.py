@@ -174,6 +174,20 @@ def test_fallback_backend_rescues_a_failed_solve(monkeypatch):
     assert res.info["sdp_first_status"] == "failed"
 
 
+def test_fallback_backend_replaces_a_loose_inexact_solve(monkeypatch):
+    def fast_loose(data, solver="fast", **options):
+        sol = solve_sdp(data, "clarabel", **options)
+        if solver == "fast":  # an inexact solve with a valid but far too low bound
+            return dataclasses.replace(sol, status=SDPStatus.INACCURATE, lower_bound=sol.lower_bound - 50.0)
+        return sol
+
+    monkeypatch.setattr(ds, "solve_sdp", fast_loose)
+    problem = random_problem(np.random.default_rng(3))
+    res = solve_discrimination(problem)
+    assert res.info["sdp_first_status"] == "inaccurate" and res.info["sdp_solver"] == "clarabel"
+    assert res.lower_bound == pytest.approx(solve_sdp(ds.relax(problem), "clarabel").lower_bound)
+
+
 def test_numerical_trouble_never_raises(monkeypatch):
     def broken(*args, **kwargs):
         raise FloatingPointError("forced")

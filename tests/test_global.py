@@ -147,3 +147,11 @@ def test_missing_pyscipopt_raises_with_an_install_hint(monkeypatch):
     problem = DiscriminationProblem(Q_J=np.eye(1), q_J=np.zeros(1), Q_c=np.eye(1))
     with pytest.raises(SolverUnavailableError, match="^method: .*pip install pyscipopt"):
         solve_global(problem)
+
+
+def test_empty_polytope_is_infeasible():
+    # |u1 + u2| <= 1 and |u1 + u2 - 4| <= 1 cannot both hold
+    problem = DiscriminationProblem(Q_J=np.eye(2), q_J=np.zeros(2), Q_c=np.array([[1.0, 1.0], [1.0, 1.0]]),
+                                    q_c=np.array([0.0, -4.0]))
+    res = solve_global(problem)
+    assert res.infeasible and res.u is None

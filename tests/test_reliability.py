@@ -153,6 +153,9 @@ def _run_and_check(ctrl: Controller, stream, closed_loop: bool, plant: LTIModel,
     return results
 
 
+# Degenerate draws (poles of 1e-131, say) make the fit (2) overflow: identification.py warns, and
+# the controller keeps the previous fit.  The warnings are expected here.
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
 @PROPERTY
 @given(data=st.data())
 def test_step_keeps_its_promise_whatever_the_measurement(data):
@@ -268,6 +271,7 @@ class ScriptedQP:
         return QPResult("garbage", 0.0, QPStatus.OPTIMAL, 0, 0.0, 1)
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
 @PROPERTY
 @given(data=st.data())
 def test_step_keeps_its_promise_whatever_the_solvers_do(data):

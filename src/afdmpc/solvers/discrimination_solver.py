@@ -42,6 +42,8 @@ OPTIMALITY_GAP = 1e-6
 FEASIBILITY_TOL = 1e-7
 #: A lower bound may exceed the objective by at most this times ``1 + |objective|`` (round-off).
 BOUND_TOL = 1e-7
+#: An inexact relaxation whose own relative gap exceeds this is solved again by the fallback.
+_SDP_RETRY_GAP = 1e-4
 #: Starting points closer than this (infinity norm) to one already refined are skipped ...
 _DISTINCT = 1e-6
 #: ... and so are those within this fraction of the extent of all the points.
@@ -56,6 +58,27 @@ def _relative_gap(objective: float, bound: float | None) -> float:
     if bound is None or not math.isfinite(objective):
         return math.inf
     return (objective - bound) / max(1.0, abs(objective))
+
+
+def _needs_fallback(sol) -> bool:
+    """No matrix (without an infeasibility proof), or an inexact one whose own gap is wide."""
+    if sol.status is SDPStatus.INFEASIBLE:
+        return False
+    if sol.U is None or sol.lower_bound is None:
+        return True
+    if sol.status is SDPStatus.OPTIMAL:
+        return False
+    return _relative_gap(sol.primal_objective, sol.lower_bound) > _SDP_RETRY_GAP
+
+
+def _better_relaxation(second, first) -> bool:
+    """Whether the fallback's solution replaces the first: a matrix where there was none, or a
+    higher certified bound (or a bound where there was none)."""
+    if second.U is None:
+        return second.status is SDPStatus.INFEASIBLE and first.U is None
+    if first.U is None or first.lower_bound is None:
+        return True
+    return second.lower_bound is not None and second.lower_bound > first.lower_bound
 
 
 def _check_arguments(problem, method, n_draws, time_budget_ms, n_starts, max_refine_iter):
@@ -187,7 +210,9 @@ def solve_discrimination(problem: DiscriminationProblem, method: str = "refined"
         Add the valid RLT rows to the relaxation (tighter bound, slower).
     sdp_fallback
         Backend tried when ``sdp_solver`` returns no matrix (FAILED, UNBOUNDED, ...) without
-        proving infeasibility; None for none.  ``info`` then records both attempts.
+        proving infeasibility, no certified bound, or an inexact solution whose own relative gap
+        exceeds ``1e-4``; the fallback's solution is kept if it has a higher certified bound.
+        None for none.  ``info`` records the first attempt.
     time_budget_ms
         Budget of the randomisation and refinement, counted from the start of the call (the SDP
         itself is not interrupted; at least one chunk of draws runs).  For ``"global"``: SCIP's
@@ -237,14 +262,15 @@ def solve_discrimination(problem: DiscriminationProblem, method: str = "refined"
         data = relax(problem, tighten=tighten)
         sol = solve_sdp(data, sdp_solver)
         used = sdp_solver
-        retry = sdp_fallback is not None and sdp_fallback != sdp_solver
-        if sol.U is None and sol.status is not SDPStatus.INFEASIBLE and retry:
+        if sdp_fallback is not None and sdp_fallback != sdp_solver and _needs_fallback(sol):
             info.update(sdp_first_status=sol.status.value, sdp_first_message=sol.message)
             try:
-                sol = solve_sdp(data, sdp_fallback)
-                used = sdp_fallback
+                second = solve_sdp(data, sdp_fallback)
             except SolverUnavailableError as exc:
                 info["sdp_fallback_error"] = str(exc)
+            else:
+                if _better_relaxation(second, sol):
+                    sol, used = second, sdp_fallback
     except (SolverUnavailableError, SettingsError):
         raise
     except Exception as exc:  # noqa: BLE001 - numerical trouble must not raise

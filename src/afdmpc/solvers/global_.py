@@ -96,7 +96,7 @@ def variable_bounds(problem: DiscriminationProblem) -> tuple[np.ndarray, np.ndar
         ends = sorted(((-1.0 - q_c[j]) / a, (1.0 - q_c[j]) / a))
         lo[i] = max(lo[i], ends[0])
         hi[i] = min(hi[i], ends[1])
-    if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) or Q_c.shape[0] == 0:
+    if (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or Q_c.shape[0] == 0:
         return lo, hi
     from scipy.optimize import linprog
 
@@ -156,7 +156,12 @@ def solve_global(problem: DiscriminationProblem, *, time_limit_s: float = 60.0, 
     Model, quicksum = _import_scip()
     start = time.perf_counter()
     n = problem.n
-    lo, hi = variable_bounds(problem)
+    try:
+        lo, hi = variable_bounds(problem)
+    except ProblemError:  # an empty polytope: the problem is infeasible
+        return GlobalResult(u=None, objective=float("inf"), lower_bound=None, proved_optimal=False,
+                            infeasible=True, scip_status="infeasible",
+                            solve_ms=1e3 * (time.perf_counter() - start), nodes=0)
     model = Model("afdmpc-discrimination")
     if not verbose:
         model.hideOutput()

@@ -30,16 +30,18 @@ Their weight ``PROX_WEIGHT * max(1, max diag Q_J)`` is tiny, so they barely slow
 After each step ``u0 -> u1``, ``f`` is minimised exactly along the line ``u0 + a (u1 - u0)`` by
 the line search of Algorithm 1 (:meth:`~afdmpc.solvers.randomization.LineData.line_minimum`;
 ``a = 1`` is feasible, so this is never worse than the step): the plain iteration converges
-only linearly (ratio about 1/2 on random instances), and the line search halves the number of
-QPs and their tail (measured: median 8 -> 5 accepted steps, maximum 51 -> 18 on 60 random
-instances with ``n = 6``, ``K = 5``), and sometimes reaches a better local minimum.
+only linearly (ratio about 1/2 on random instances); with the line search the steps are fewer
+and the worst cases much shorter (measured on 60 random instances with ``n = 6``, ``K = 5``:
+median 7 -> 5 accepted steps, maximum 42 -> 17), and the end point is never worse (better on
+15 of the 60).
 
 A step is accepted only if the true ``f`` decreases by more than ``1e-12 (1 + |f|)`` and the
 point stays feasible; otherwise the iteration stops (a stationary point of the majorant, up to
 tolerance).  It also stops after a step that gained less than ``1e-10 (1 + |f|)`` (the tail of a
 linear convergence, worth about as much as that step).  When some ``P_k`` is indefinite the
-linearisation is no longer a majorant; a rejected step then triggers a proximal weight ``rho >= max_k (-lambda_min(P_k))``, which restores
-it (``-u'P_k u <= l + rho ||u - u0||^2``), and the step is tried again.
+linearisation is no longer a majorant; a rejected step then triggers a proximal weight
+``rho >= max_k (-lambda_min(P_k))``, which restores it (``-u'P_k u <= l + rho ||u - u0||^2``),
+and the step is tried again.
 """
 
 from __future__ import annotations

@@ -43,6 +43,7 @@ import importlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -60,6 +61,11 @@ __all__ = [
     "relaxation_residual",
     "numerical_rank",
     "RANK_TOLERANCE",
+    "DualCertificate",
+    "dual_slack",
+    "assemble_solution",
+    "finish_solution",
+    "failed_solution",
 ]
 
 RANK_TOLERANCE = 1e-6  # eigenvalues of U above this times the largest count towards its rank
@@ -69,17 +75,6 @@ def _frozen(arr: np.ndarray) -> np.ndarray:
     arr = np.ascontiguousarray(arr, dtype=float)
     arr.setflags(write=False)
     return arr
-
-
-def _homogenise(M: np.ndarray, m: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Stack of ``[[M_k, m_k], [m_k', z_k]]`` for quadratics ``u'M_k u + 2 m_k'u + z_k``."""
-    K, n = m.shape
-    out = np.zeros((K, n + 1, n + 1))
-    out[:, :n, :n] = M
-    out[:, :n, n] = m
-    out[:, n, :n] = m
-    out[:, n, n] = z
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,11 +96,12 @@ class SDPData:
         ``tighten`` rows: ``(e - sign[r,0] h[index[r,0]])' U (e - sign[r,1] h[index[r,1]]) >= 0``.
     objective_scale
         The SDP value in the problem's units is ``objective_scale * (tr(C U) - s)``.
-    trace_direction, trace_direction_nu, trace_direction_lambda, trace_bound
-        ``D = sum_j nu_j h_j h_j' + lambda e e'`` with ``D >= I`` (checked), hence
-        ``tr(U) <= trace_bound = sum(nu) + lambda`` on the feasible set; used to repair a
-        multiplier vector whose ``Z`` has a tiny negative eigenvalue.  ``trace_bound`` is ``inf``
-        (and the direction zero) when the rows do not bound ``u``.
+    trace_direction, trace_direction_nu, trace_direction_lambda, trace_direction_min_eig, trace_bound
+        (Properties, computed on first use and memoised per ``h``.)
+        ``D = sum_j nu_j h_j h_j' + lambda e e'`` with ``D >= d_min I`` (checked), hence
+        ``tr(U) <= trace_bound = (sum(nu) + lambda) / d_min`` on the feasible set; used to
+        repair a multiplier vector whose ``Z`` has a tiny negative eigenvalue.  ``trace_bound``
+        is ``inf`` (and the direction zero) when the rows do not bound ``u``.
     tighten
         Whether the RLT rows are present.
     """
@@ -120,11 +116,6 @@ class SDPData:
     rlt_index: np.ndarray
     rlt_sign: np.ndarray
     objective_scale: float
-    trace_direction: np.ndarray
-    trace_direction_nu: np.ndarray
-    trace_direction_lambda: float
-    trace_direction_min_eig: float
-    trace_bound: float
     tighten: bool = False
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -154,6 +145,35 @@ class SDPData:
     def has_epigraph(self) -> bool:
         """Whether the epigraph variable ``s`` (and ``sum mu = 1``) is present (``K > 0``)."""
         return self.K > 0
+
+    # -- the trace direction (memoised per h: the bounds seldom change between control steps) --
+    @property
+    def _trace(self) -> _TraceDirection:
+        cached = self._cache.get("trace")
+        if cached is None:
+            cached = _trace_direction_of(self.h.tobytes(), self.h.shape[0], self.n)
+            self._cache["trace"] = cached
+        return cached
+
+    @property
+    def trace_direction(self) -> np.ndarray:
+        return self._trace.direction
+
+    @property
+    def trace_direction_nu(self) -> np.ndarray:
+        return self._trace.nu
+
+    @property
+    def trace_direction_lambda(self) -> float:
+        return self._trace.lam
+
+    @property
+    def trace_direction_min_eig(self) -> float:
+        return self._trace.min_eig
+
+    @property
+    def trace_bound(self) -> float:
+        return self._trace.bound
 
     # -- derived matrices (cached) -------------------------------------------------------------
     @property
@@ -185,6 +205,17 @@ class SDPData:
         return self.objective_scale * value
 
 
+@dataclass(frozen=True, eq=False)
+class _TraceDirection:
+    """``D = sum_j nu_j h_j h_j' + lam e e' >= min_eig I`` (checked) and ``trace_bound``."""
+
+    nu: np.ndarray
+    lam: float
+    min_eig: float
+    direction: np.ndarray
+    bound: float
+
+
 def _trace_direction(h: np.ndarray, n: int) -> tuple[np.ndarray, float, float]:
     """Multipliers ``nu >= 0, lambda`` with ``sum nu_j h_j h_j' + lambda e e' >= I``.
 
@@ -203,23 +234,46 @@ def _trace_direction(h: np.ndarray, n: int) -> tuple[np.ndarray, float, float]:
     if sigma[0] <= 1e-12 * max(1.0, sigma[-1]):
         return np.zeros(J), 0.0, 0.0
     g = V.T @ (A.T @ b)
-    best = (math.inf, 0.0, 0.0)
-    for factor in (1.02, 1.1, 1.25, 1.5, 2.0, 3.0, 5.0):
-        t = factor / sigma[0]
-        lam = 1.0 - t * float(b @ b) + t * t * float(np.sum(g * g / (t * sigma - 1.0)))
-        lam += 1e-9 * (1.0 + abs(lam))  # a margin against round-off in the check below
-        bound = J * t + lam
-        if bound < best[0]:
-            best = (bound, t, lam)
-    _, t, lam = best
+    # the grid of t, vectorised: lam(t) = 1 - t b'b + t^2 sum g_i^2 / (t sigma_i - 1)
+    factors = np.array([1.02, 1.1, 1.25, 1.5, 2.0, 3.0, 5.0])
+    t_grid = factors / sigma[0]
+    lam_grid = (1.0 - t_grid * float(b @ b)
+                + t_grid**2 * np.sum(g * g / (t_grid[:, None] * sigma[None, :] - 1.0), axis=1))
+    lam_grid += 1e-9 * (1.0 + np.abs(lam_grid))  # a margin against round-off in the check below
+    best = int(np.argmin(J * t_grid + lam_grid))  # the first of equal bounds, as a loop would pick
+    t, lam = float(t_grid[best]), float(lam_grid[best])
     nu = np.full(J, t)
-    e = np.zeros(n + 1)
-    e[-1] = 1.0
-    D = t * h.T @ h + lam * np.outer(e, e)
+    D = t * h.T @ h
+    D[n, n] += lam
     min_eig = float(np.linalg.eigvalsh(D)[0])
     if not min_eig > 0.5:
         return np.zeros(J), 0.0, 0.0
     return nu, lam, min_eig
+
+
+@lru_cache(maxsize=64)
+def _trace_direction_of(h_bytes: bytes, J: int, n: int) -> _TraceDirection:
+    """:func:`_trace_direction` memoised on the bytes of ``h`` (the bounds of a controller's
+    mode change only with its rate or output bounds, and not at all at the paper's example)."""
+    h = np.frombuffer(h_bytes, dtype=float).reshape(J, n + 1)
+    nu, lam, min_eig = _trace_direction(h, n)
+    if min_eig > 0.0:
+        direction = nu[0] * h.T @ h
+        direction[n, n] += lam
+        bound = float(np.sum(nu) + lam) / min_eig
+    else:
+        direction = np.zeros((n + 1, n + 1))
+        bound = math.inf
+    return _TraceDirection(_frozen(nu), float(lam), float(min_eig), _frozen(direction), bound)
+
+
+def _largest_entry(*arrays: np.ndarray) -> float:
+    """``max |x|`` over the entries of all ``arrays`` (0 if all are empty), without copies."""
+    best = 0.0
+    for arr in arrays:
+        if arr.size:
+            best = max(best, float(arr.max()), -float(arr.min()))
+    return best
 
 
 def relax(problem: DiscriminationProblem, *, tighten: bool = False) -> SDPData:
@@ -236,23 +290,46 @@ def relax(problem: DiscriminationProblem, *, tighten: bool = False) -> SDPData:
     -------
     SDPData
         ``C`` and the ``T_k`` divided by the largest entry of any of them (the raw terms of the
-        example reach ~1e5), each separation matrix by its own largest entry.
+        example reach ~1e5), each separation matrix by its own largest entry.  This runs at
+        every control step: it only copies the data once into the homogenised matrices (the
+        trace direction is computed on first use and memoised per bound matrix).
     """
     if not isinstance(problem, DiscriminationProblem):
         raise ProblemError(f"problem: expected a DiscriminationProblem, got {type(problem).__name__}")
     n = problem.n
-    C = _homogenise(problem.Q_J[None], problem.q_J[None], np.zeros(1))[0]
+    m = n + 1
     terms, sep = problem.terms, problem.separation
-    T = _homogenise(terms.M, terms.m, terms.z) if len(terms) else np.zeros((0, n + 1, n + 1))
-    S = _homogenise(sep.M, sep.m, sep.z) if len(sep) else np.zeros((0, n + 1, n + 1))
-    h = np.hstack([problem.Q_c, problem.q_c[:, None]])
-
-    scale = max(float(np.max(np.abs(C))), float(np.max(np.abs(T))) if len(T) else 0.0)
+    K, L = terms.M.shape[0], sep.M.shape[0]
+    scale = _largest_entry(problem.Q_J, problem.q_J, terms.M, terms.m, terms.z)
     scale = scale if scale > 0.0 else 1.0
-    S_scale = np.array([max(float(np.max(np.abs(Sl))), 1e-300) for Sl in S]) if len(S) else np.zeros(0)
-    S_scaled = S / S_scale[:, None, None] if len(S) else S
 
-    J = h.shape[0]
+    C = np.zeros((m, m))
+    C[:n, :n] = problem.Q_J
+    C[:n, n] = problem.q_J
+    C[n, :n] = problem.q_J
+    C /= scale
+    T = np.empty((K, m, m))
+    if K:
+        T[:, :n, :n] = terms.M
+        T[:, :n, n] = terms.m
+        T[:, n, :n] = terms.m
+        T[:, n, n] = terms.z
+        T /= scale
+    S = np.empty((L, m, m))
+    if L:
+        S[:, :n, :n] = sep.M
+        S[:, :n, n] = sep.m
+        S[:, n, :n] = sep.m
+        S[:, n, n] = sep.z
+        S_scale = np.maximum(np.abs(S).reshape(L, -1).max(axis=1), 1e-300)
+        S /= S_scale[:, None, None]
+    else:
+        S_scale = np.zeros(0)
+    J = problem.Q_c.shape[0]
+    h = np.empty((J, m))
+    h[:, :n] = problem.Q_c
+    h[:, n] = problem.q_c
+
     if tighten and J > 1:
         pairs = [(i, j) for i in range(J) for j in range(i + 1, J)]
         index = np.array([p for p in pairs for _ in range(4)], dtype=np.int64)
@@ -260,33 +337,22 @@ def relax(problem: DiscriminationProblem, *, tighten: bool = False) -> SDPData:
     else:
         index = np.zeros((0, 2), dtype=np.int64)
         sign = np.zeros((0, 2))
-
-    nu_bar, lam_bar, min_eig = _trace_direction(h, n)
-    e = np.zeros(n + 1)
-    e[-1] = 1.0
-    if min_eig > 0.0:
-        direction = nu_bar[0] * h.T @ h + lam_bar * np.outer(e, e)
-        trace_bound = float(np.sum(nu_bar) + lam_bar) / min_eig
-    else:
-        direction = np.zeros((n + 1, n + 1))
-        trace_bound = math.inf
     index.setflags(write=False)
+    for arr in (C, T, S, h, S_scale, sign):
+        arr.setflags(write=False)
+    S_rhs = 1.0 / S_scale if L else np.zeros(0)
+    S_rhs.setflags(write=False)
     return SDPData(
         n=n,
-        C=_frozen(C / scale),
-        T=_frozen(T / scale),
-        h=_frozen(h),
-        S=_frozen(S_scaled),
-        S_rhs=_frozen(1.0 / S_scale if len(S) else np.zeros(0)),
-        S_scale=_frozen(S_scale),
+        C=C,
+        T=T,
+        h=h,
+        S=S,
+        S_rhs=S_rhs,
+        S_scale=S_scale,
         rlt_index=index,
-        rlt_sign=_frozen(sign),
+        rlt_sign=sign,
         objective_scale=scale,
-        trace_direction=_frozen(direction),
-        trace_direction_nu=_frozen(nu_bar),
-        trace_direction_lambda=float(lam_bar),
-        trace_direction_min_eig=float(min_eig),
-        trace_bound=trace_bound,
         tighten=bool(tighten),
     )
 
@@ -421,20 +487,37 @@ def dual_slack(data: SDPData, lam: float, mu: np.ndarray, nu: np.ndarray, eta: n
     return 0.5 * (Z + Z.T)
 
 
+SlackExtremes = Callable[[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray], tuple[float, float]]
+
+
+def _numpy_slack_extremes(data: SDPData) -> SlackExtremes:
+    """``(lambda_min(Z), ||Z||_F)`` of :func:`dual_slack` by LAPACK (the reference hook)."""
+
+    def extremes(lam, mu, nu, eta, zeta):
+        Z = dual_slack(data, lam, mu, nu, eta, zeta)
+        return float(np.linalg.eigvalsh(Z)[0]), float(np.linalg.norm(Z))
+
+    return extremes
+
+
 def certify_dual(data: SDPData, lam: float, mu: np.ndarray, nu: np.ndarray, eta: np.ndarray,
-                 zeta: np.ndarray) -> DualCertificate:
+                 zeta: np.ndarray, *, slack_extremes: SlackExtremes | None = None) -> DualCertificate:
     """Turn approximate multipliers (scaled units) into a certified lower bound on the SDP.
 
     The multipliers are projected onto their sign constraints and ``mu`` onto ``sum mu = 1``;
-    then ``Z`` is formed exactly and its smallest eigenvalue ``z_min`` computed (``eigvalsh`` is
-    backward stable: its error is below ``m * eps * ||Z||``, covered by the margin below).  If
-    ``z_min < margin``, a multiple ``t`` of the trace direction ``D >= d_min I`` is added
+    then ``Z`` is formed exactly from the full data and its smallest eigenvalue ``z_min``
+    computed (``eigvalsh``, or the compiled Householder + Sturm bisection of ``slack_extremes``,
+    are backward stable: the error is below ``m * eps * ||Z||``, covered by the margin below).
+    If ``z_min < margin``, a multiple ``t`` of the trace direction ``D >= d_min I`` is added
     (``nu += t nu_D``, ``lam -= t lam_D``), which raises every eigenvalue of ``Z`` by at least
     ``t d_min`` and lowers the dual objective by ``t (sum nu_D + lam_D)``; the result is checked
     again.  The bound is the dual objective ``lam - sum nu + sum eta_l S_rhs_l`` at that point,
     which weak duality makes a lower bound on ``tr(C U) - s`` for every feasible ``(U, s)``.
     Returns ``lower_bound=None`` when no certificate could be made (no trace direction and
     ``Z`` not PSD).
+
+    ``slack_extremes(lam, mu, nu, eta, zeta) -> (lambda_min lower estimate, ||Z||_F)`` replaces
+    the LAPACK evaluation (the fast backend passes a compiled one).
     """
     mu = np.maximum(np.asarray(mu, dtype=float), 0.0)
     nu = np.maximum(np.asarray(nu, dtype=float), 0.0)
@@ -443,22 +526,23 @@ def certify_dual(data: SDPData, lam: float, mu: np.ndarray, nu: np.ndarray, eta:
     lam = float(lam)
     if data.K:
         total = float(np.sum(mu))
-        if not total > 0.0 or not np.all(np.isfinite(mu)):
+        if not (total > 0.0 and math.isfinite(total)):
             return DualCertificate(None, lam, mu, nu, eta, zeta, 0.0)
         mu = mu / total
-    values = (lam, *mu, *nu, *eta, *zeta)
-    if not all(math.isfinite(v) for v in values):
+    # one sum per vector: non-finite if any entry is (or, conservatively, if a sum overflows)
+    if not (math.isfinite(lam) and math.isfinite(float(np.sum(nu)) + float(np.sum(eta))
+                                                 + float(np.sum(zeta)))):
         return DualCertificate(None, lam, mu, nu, eta, zeta, 0.0)
+    extremes = slack_extremes if slack_extremes is not None else _numpy_slack_extremes(data)
     m = data.size
     correction = 0.0
     for _attempt in range(3):
-        Z = dual_slack(data, lam, mu, nu, eta, zeta)
-        z_min = float(np.linalg.eigvalsh(Z)[0])
-        margin = 16.0 * m * np.finfo(float).eps * (1.0 + float(np.linalg.norm(Z)))
+        z_min, z_norm = extremes(lam, mu, nu, eta, zeta)
+        margin = 16.0 * m * np.finfo(float).eps * (1.0 + z_norm)
         if z_min >= margin:
             bound = lam - float(np.sum(nu)) + float(eta @ data.S_rhs)
             return DualCertificate(bound, lam, mu, nu, eta, zeta, correction)
-        if data.trace_direction_min_eig <= 0.0:
+        if not data.trace_direction_min_eig > 0.0 or not math.isfinite(z_min):
             break
         step = (2.0 * margin - z_min) / data.trace_direction_min_eig
         nu = nu + step * data.trace_direction_nu
@@ -467,38 +551,58 @@ def certify_dual(data: SDPData, lam: float, mu: np.ndarray, nu: np.ndarray, eta:
     return DualCertificate(None, lam, mu, nu, eta, zeta, correction)
 
 
-def finish_solution(data: SDPData, U: np.ndarray, s_scaled: float, cert: DualCertificate,
-                    status: SDPStatus, iterations: int, solve_ms: float, solver: str,
-                    message: str = "", primal_tol: float = 1e-7) -> SDPSolution:
-    """Common post-processing: symmetrise ``U``, rank, residual, units, certified bound."""
-    U = 0.5 * (U + U.T)
-    eigenvalues = np.linalg.eigvalsh(U)
-    residual = relaxation_residual(data, U, eigenvalues)
+def assemble_solution(data: SDPData, U: np.ndarray, s_scaled: float, cert: DualCertificate,
+                      status: SDPStatus, iterations: int, solve_ms: float, solver: str, message: str,
+                      *, residual: float, rank: int, primal_objective: float,
+                      primal_tol: float = 1e-7) -> SDPSolution:
+    """An :class:`SDPSolution` in the problem's units from checked scaled quantities.
+
+    ``U`` must be symmetric (it is frozen, not copied); ``residual`` is
+    :func:`relaxation_residual` and ``primal_objective`` is ``tr(C U) - min_k tr(T_k U)``
+    (scaled) over all terms.  OPTIMAL becomes INACCURATE without a certificate or with a
+    residual above ``primal_tol``.
+    """
     if status is SDPStatus.OPTIMAL and (cert.lower_bound is None or residual > primal_tol):
         status = SDPStatus.INACCURATE
-        message = message or ("dual certificate failed" if cert.lower_bound is None
-                              else f"primal residual {residual:.2e} above {primal_tol:.0e}")
+        reason = ("dual certificate failed" if cert.lower_bound is None
+                  else f"primal residual {residual:.2e} above {primal_tol:.0e}")
+        message = f"{reason}; {message}" if message else reason
     sc = data.objective_scale
     lower = None if cert.lower_bound is None else sc * cert.lower_bound
     U.setflags(write=False)
     return SDPSolution(
         U=U,
         s=sc * float(s_scaled),
-        primal_objective=data.objective(U),
+        primal_objective=sc * float(primal_objective),
         lower_bound=lower,
         status=status,
         iterations=int(iterations),
         solve_ms=float(solve_ms),
-        rank=numerical_rank(U, eigenvalues=eigenvalues),
+        rank=int(rank),
         lam=sc * cert.lam,
         mu=cert.mu,
         nu=sc * cert.nu,
         eta=sc * cert.eta / data.S_scale if data.L else np.zeros(0),
         zeta=sc * cert.zeta,
-        primal_residual=residual,
+        primal_residual=float(residual),
         solver=solver,
         message=message,
     )
+
+
+def finish_solution(data: SDPData, U: np.ndarray, s_scaled: float, cert: DualCertificate,
+                    status: SDPStatus, iterations: int, solve_ms: float, solver: str,
+                    message: str = "", primal_tol: float = 1e-7) -> SDPSolution:
+    """Common post-processing (numpy): symmetrise ``U``, rank, residual, units, certified bound."""
+    U = 0.5 * (U + U.T)
+    eigenvalues = np.linalg.eigvalsh(U)
+    residual = relaxation_residual(data, U, eigenvalues)
+    objective = float(np.sum(data.C * U))
+    if data.K:
+        objective -= float(np.min(np.einsum("kij,ij->k", data.T, U)))
+    return assemble_solution(data, U, s_scaled, cert, status, iterations, solve_ms, solver, message,
+                             residual=residual, rank=numerical_rank(U, eigenvalues=eigenvalues),
+                             primal_objective=objective, primal_tol=primal_tol)
 
 
 # -- the registry -------------------------------------------------------------------------------

@@ -18,22 +18,37 @@ with a slack, and ``f'y = -1`` (that is ``sum mu = 1``, from the free ``s``).  T
   vectors: ``U_nn = 1`` (``e e'``), the bounds ``-h_j h_j'`` (``b = -1``) and the RLT rows.
 
 Each iteration is an infeasible-start HKM step with Mehrotra's predictor-corrector: the Schur
-complement ``M_ij = tr(A_i Z^{-1} A_j U)`` is formed from the small matrices directly (full rows
-from ``G_k = L_Z^{-1} A_k L_U``, so the full block is the Gram matrix of the ``G_k``; low-rank rows
-from the Gram matrices ``V Z^{-1} V'`` and ``V U V'``), bordered by the one free variable ``s``
-and solved by a Cholesky factorisation.  All arrays are small and dense, so a step costs tens
-of microseconds.  The multipliers are then certified by :func:`.sdp.certify_dual`.
+complement ``M_ij = tr(A_i Z^{-1} A_j U)`` is formed from the small matrices directly (the
+full block is the Gram matrix of ``G_k = L_Z^{-1} F_k L_U``; the mixed block from ``F_k Z^{-1} V'``
+and ``U V'``; the low-rank block from the Gram matrices ``V Z^{-1} V'`` and ``V U V'``), bordered
+by the one free variable ``s`` and solved by a Cholesky factorisation.  Every array is
+allocated once per solve and every product is one BLAS call into a preallocated output, so an
+iteration at the paper's size costs about ten microseconds.
+
+Constraint generation (``constraint_generation``, on by default when there are many full rows):
+at the optimum only a few of the ``K`` epigraph rows ``s <= tr(T_k U)`` (and of the separation
+rows) are active.  The solver starts from a working set (the rows that are smallest at the
+rank-one matrix of a cheap guess, the clipped minimiser of ``J``), solves that smaller SDP,
+checks every row at its solution and adds the violated ones, until none is violated.  A
+subproblem's optimum that is feasible for the full problem is optimal for it, and the
+subproblem's multipliers with ``mu_k = 0`` for the omitted rows are dual feasible for the full
+problem, so the value and the certified bound are those of the full SDP; the certificate and
+the primal residual are always computed against the full data.
 
 Accuracy: near the end ``Z^{-1}`` is huge and round-off makes ``A(dU)`` drift from what the
 Schur system promised; each corrector step is therefore refined once against the residual of its
 primal equation, and the best iterate seen is returned.  When round-off stops progress before
-``tol`` (about one solve in ten on random instances, none of 200 at the paper's example, often
-with the RLT rows, which are linearly dependent with ``U_nn = 1``) the status is INACCURATE; the
-bound is certified all the same.
+``tol`` (about one solve in ten on random instances, often with the RLT rows, which are linearly
+dependent with ``U_nn = 1``) the status is INACCURATE; the bound is certified all the same.
 
 Infeasibility: if the dual objective grows without bound while ``y / (b'y)`` is a Farkas ray
 (``-sum y_i A_i >= 0``), the relaxation is reported INFEASIBLE; a diverging ``tr U`` is
 reported UNBOUNDED.
+
+Post-processing (the certificate of :func:`.sdp.certify_dual`, the primal residual, the rank,
+the values of all rows) is compiled too: the smallest and largest eigenvalues come from a
+Householder tridiagonalisation and Sturm bisection, both backward stable like LAPACK's
+``eigvalsh``, and several times cheaper at this size.
 
 Small dense matrices: a multi-threaded BLAS only adds synchronisation overhead here (on a busy
 2-core machine it made the n = 40 solves many times slower); set ``OPENBLAS_NUM_THREADS=1``.
@@ -43,65 +58,106 @@ from __future__ import annotations
 
 import math
 import time
+from functools import lru_cache
 
 import numpy as np
 from numba import njit
 
 from ..errors import SettingsError
-from .sdp import SDPData, SDPSolution, SDPStatus, certify_dual, failed_solution, finish_solution
+from .sdp import (
+    RANK_TOLERANCE,
+    SDPData,
+    SDPSolution,
+    SDPStatus,
+    assemble_solution,
+    certify_dual,
+    failed_solution,
+)
 
-__all__ = ["solve", "FastLayout", "layout"]
+__all__ = ["solve", "FastLayout", "layout", "CG_MIN_ROWS"]
 
 # status codes of the compiled kernel
 _CONVERGED, _MAX_ITER, _INFEASIBLE, _UNBOUNDED, _STALLED, _FAILED, _FAILED_SCHUR = 0, 1, 2, 3, 4, 5, 6
 
+# constraint generation is used by default when there are more full rows (terms + separation
+# constraints) than this: below it one solve of the whole SDP is cheaper than two of a part
+CG_MIN_ROWS = 24
+_CG_MAX_ROUNDS = 12
+
+
+@lru_cache(maxsize=64)
+def _low_rank_rows(J: int, rlt: bytes, R: int) -> tuple[np.ndarray, ...]:
+    """Term lists of the low-rank rows (``U_nn = 1``, the bounds, the RLT rows); they depend on
+    the number of bounds and the RLT index/sign table only, so they are built once per shape."""
+    table = np.frombuffer(rlt, dtype=float).reshape(R, 4) if R else np.zeros((0, 4))
+    ta, tb, tc, ptr = [0], [0], [1.0], [0, 1]
+    for j in range(J):
+        ta.append(j + 1)
+        tb.append(j + 1)
+        tc.append(-1.0)
+        ptr.append(len(ta))
+    for r in range(R):
+        ia, ib = int(table[r, 0]) + 1, int(table[r, 1]) + 1
+        sa, sb = float(table[r, 2]), float(table[r, 3])
+        # (e - sa h_a)'U(e - sb h_b) = ee' - sb e h_b' - sa h_a e' + sa sb h_a h_b'
+        for a, b, c in ((0, 0, 1.0), (0, ib, -sb), (0, ia, -sa), (ia, ib, sa * sb)):
+            ta.append(a)
+            tb.append(b)
+            tc.append(c)
+        ptr.append(len(ta))
+    out = (np.array(ptr, dtype=np.int64), np.array(ta, dtype=np.int64), np.array(tb, dtype=np.int64),
+           np.array(tc, dtype=float), np.concatenate([[1.0], -np.ones(J), np.zeros(R)]),
+           np.concatenate([[0.0], np.ones(J + R)]))
+    for arr in out:
+        arr.setflags(write=False)
+    return out
+
 
 class FastLayout:
-    """The SDP rearranged for the kernel (built once per :class:`SDPData`, cached on it)."""
+    """The SDP rearranged for the kernels (built once per :class:`SDPData`, cached on it)."""
 
     def __init__(self, data: SDPData) -> None:
         m, K, J, L, R = data.size, data.K, data.J, data.L, data.R
         self.m = m
-        self.C = np.ascontiguousarray(data.C)
-        self.F = np.ascontiguousarray(np.concatenate([data.T, data.S], axis=0)).reshape(K + L, m, m)
-        # [F_1 ... F_nf] side by side, for the batched products of the Schur complement
-        self.Fh = np.ascontiguousarray(np.transpose(self.F, (1, 0, 2)).reshape(m, (K + L) * m))
-        self.F_rhs = np.concatenate([np.zeros(K), data.S_rhs])
-        self.F_s = np.concatenate([-np.ones(K), np.zeros(L)])
-        e = np.zeros(m)
-        e[-1] = 1.0
-        self.V = np.ascontiguousarray(np.vstack([e[None], data.h]))
-        # low-rank rows: 0 -> U_nn = 1; 1..J -> -h_j h_j' ; then the RLT rows
-        ptr = [0]
-        ta, tb, tc = [], [], []
-        ta.append(0)
-        tb.append(0)
-        tc.append(1.0)
-        ptr.append(len(ta))
-        for j in range(J):
-            ta.append(j + 1)
-            tb.append(j + 1)
-            tc.append(-1.0)
-            ptr.append(len(ta))
-        for r in range(R):
-            ia, ib = int(data.rlt_index[r, 0]) + 1, int(data.rlt_index[r, 1]) + 1
-            sa, sb = float(data.rlt_sign[r, 0]), float(data.rlt_sign[r, 1])
-            # (e - sa h_a)'U(e - sb h_b) = ee' - sb e h_b' - sa h_a e' + sa sb h_a h_b'
-            for a, b, c in ((0, 0, 1.0), (0, ib, -sb), (0, ia, -sa), (ia, ib, sa * sb)):
-                ta.append(a)
-                tb.append(b)
-                tc.append(c)
-            ptr.append(len(ta))
-        self.term_ptr = np.array(ptr, dtype=np.int64)
-        self.term_a = np.array(ta, dtype=np.int64)
-        self.term_b = np.array(tb, dtype=np.int64)
-        self.term_c = np.array(tc, dtype=float)
-        self.low_rhs = np.concatenate([[1.0], -np.ones(J), np.zeros(R)])
-        self.low_slack = np.concatenate([[0.0], np.ones(J + R)])
+        self.C = data.C
+        self.T = data.T
+        self.S = data.S
+        self.S_rhs = data.S_rhs
+        self.h = data.h
+        e = np.zeros((1, m))
+        e[0, -1] = 1.0
+        self.V = np.ascontiguousarray(np.vstack([e, data.h]))
+        if R:
+            self.rlt_left, self.rlt_right = data.rlt_vectors
+            table = np.hstack([data.rlt_index.astype(float), data.rlt_sign]).tobytes()
+        else:
+            self.rlt_left = self.rlt_right = np.zeros((0, m))
+            table = b""
+        (self.term_ptr, self.term_a, self.term_b, self.term_c, self.low_rhs,
+         self.low_slack) = _low_rank_rows(J, table, R)
         self.use_s = K > 0
         self.n_full = K + L
         self.n_low = 1 + J + R
         self.K, self.J, self.L, self.R = K, J, L, R
+
+    def full_rows(self, t_index: np.ndarray | None = None,
+                  s_index: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(F, rhs, f)`` of the full rows: the terms ``t_index`` then the separation rows
+        ``s_index`` (all when None)."""
+        T = self.T if t_index is None else self.T[t_index]
+        S = self.S if s_index is None else self.S[s_index]
+        kw, lw = T.shape[0], S.shape[0]
+        if lw == 0:
+            F = np.ascontiguousarray(T)
+        elif kw == 0:
+            F = np.ascontiguousarray(S)
+        else:
+            F = np.concatenate([T, S], axis=0)
+        rhs = np.zeros(kw + lw)
+        rhs[kw:] = self.S_rhs if s_index is None else self.S_rhs[s_index]
+        f = np.zeros(kw + lw)
+        f[:kw] = -1.0
+        return F, rhs, f
 
 
 def layout(data: SDPData) -> FastLayout:
@@ -167,11 +223,9 @@ def _chol_solve(Lf, b, out):
 
 
 @njit(cache=True)
-def _tridiagonalise(A, d, e):
-    """Householder reduction of the symmetric A (overwritten) to tridiagonal (d, e)."""
+def _tridiagonalise(A, d, e, v, p):
+    """Householder reduction of the symmetric A (overwritten) to tridiagonal (d, e); v, p work."""
     n = A.shape[0]
-    v = np.empty(n)
-    p = np.empty(n)
     for k in range(n - 2):
         alpha = 0.0
         for i in range(k + 1, n):
@@ -230,30 +284,80 @@ def _count_below(d, e, x):
 
 
 @njit(cache=True)
-def _max_step_psd(Linv, dX, full):
+def _gershgorin(d, e):
+    n = d.shape[0]
+    lo = np.inf
+    hi = -np.inf
+    for i in range(n):
+        r = 0.0
+        if i > 0:
+            r += abs(e[i - 1])
+        if i < n - 1:
+            r += abs(e[i])
+        lo = min(lo, d[i] - r)
+        hi = max(hi, d[i] + r)
+    return lo, hi
+
+
+@njit(cache=True)
+def _extreme_eigenvalues(d, e):
+    """``(lower end of a bracket of lambda_min, upper end of a bracket of lambda_max)`` of the
+    tridiagonal (d, e), each bracket bisected to a few ulps of the spectral radius."""
+    n = d.shape[0]
+    lo0, hi0 = _gershgorin(d, e)
+    scale = max(abs(lo0), abs(hi0))
+    pad = 1e-12 * scale + 1e-300
+    lo0 -= pad
+    hi0 += pad
+    tol = 4.0 * 2.220446049250313e-16 * scale + 1e-300
+    lo, hi = lo0, hi0
+    for _ in range(200):  # smallest: count_below(lo) == 0 < count_below(hi)
+        if hi - lo <= tol:
+            break
+        mid = 0.5 * (lo + hi)
+        if _count_below(d, e, mid) >= 1:
+            hi = mid
+        else:
+            lo = mid
+    smallest = lo
+    lo, hi = max(lo0, smallest), hi0
+    for _ in range(200):  # largest: count_below(lo) < n == count_below(hi)
+        if hi - lo <= tol:
+            break
+        mid = 0.5 * (lo + hi)
+        if _count_below(d, e, mid) >= n:
+            hi = mid
+        else:
+            lo = mid
+    return smallest, hi
+
+
+@njit(cache=True)
+def _max_step_psd(Linv, dX, full, W, tmp, trial, factor, d, e, hv, hp):
     """Largest a with X + a dX >= 0 (X = L L', Linv = L^{-1}); inf if none bounds it.
 
     If ``X + full dX`` is positive definite (one Cholesky), ``full`` is returned: callers cap
     the step there anyway.  Otherwise the smallest eigenvalue of ``Linv dX Linv'`` is bracketed
     by Sturm bisection on its tridiagonal form and the bracket's lower end is used (a slightly
-    short step, never a long one).
+    short step, never a long one).  ``W .. hp`` are work arrays.
     """
-    W = Linv @ dX @ Linv.T
     n = W.shape[0]
+    np.dot(Linv, dX, tmp)
+    np.dot(tmp, Linv.T, W)
     for i in range(n):
         for j in range(i):
             a = 0.5 * (W[i, j] + W[j, i])
             W[i, j] = a
             W[j, i] = a
-    trial = full * W
     for i in range(n):
+        for j in range(n):
+            trial[i, j] = full * W[i, j]
         trial[i, i] += 1.0
-    factor = np.empty((n, n))
     if _cholesky(trial, factor):
         return full
-    d = np.empty(n)
-    e = np.zeros(max(n - 1, 1))
-    _tridiagonalise(W, d, e)
+    for i in range(n - 1):
+        e[i] = 0.0
+    _tridiagonalise(W, d, e, hv, hp)
     lo = 0.0
     for i in range(n):
         r = 0.0
@@ -288,88 +392,100 @@ def _max_step_vec(x, dx, mask):
 
 
 @njit(cache=True)
-def _apply_A(X, Fflat, V, term_ptr, term_a, term_b, term_c, out):
-    """out_i = <A_i, sym(X)> for the full rows (``Fflat`` (nf, m*m)) then the low-rank rows."""
-    nf = Fflat.shape[0]
-    if nf > 0:
-        out[:nf] = Fflat @ np.ascontiguousarray(X).ravel()
-    W = V @ X @ V.T
-    nl = term_ptr.shape[0] - 1
-    for r in range(nl):
+def _low_values(G, nf, term_ptr, term_a, term_b, term_c, out):
+    """out[nf + r] = sum_t c_t sym(G)[a_t, b_t] for the low-rank rows, G = V X V'."""
+    for r in range(term_ptr.shape[0] - 1):
         v = 0.0
         for t in range(term_ptr[r], term_ptr[r + 1]):
             a = term_a[t]
             b = term_b[t]
-            v += term_c[t] * 0.5 * (W[a, b] + W[b, a])
+            v += term_c[t] * 0.5 * (G[a, b] + G[b, a])
         out[nf + r] = v
 
 
 @njit(cache=True)
-def _apply_At(y, Fflat, V, term_ptr, term_a, term_b, term_c, out):
-    """out = sum_i y_i A_i (symmetric)."""
+def _apply_A(X, Fflat, V, term_ptr, term_a, term_b, term_c, XVt, VXV, out):
+    """out_i = <A_i, sym(X)> for the full rows (``Fflat`` (nf, m*m)) then the low-rank rows."""
+    m = X.shape[0]
     nf = Fflat.shape[0]
-    m = out.shape[0]
     if nf > 0:
-        out[:, :] = (y[:nf] @ Fflat).reshape(m, m)
+        np.dot(Fflat, X.reshape(m * m), out[:nf])
+    np.dot(X, V.T, XVt)
+    np.dot(V, XVt, VXV)
+    _low_values(VXV, nf, term_ptr, term_a, term_b, term_c, out)
+
+
+@njit(cache=True)
+def _apply_At(yv, Fflat, V, term_ptr, term_a, term_b, term_c, Ysm, YV, VtYV, out):
+    """out = sum_i y_i A_i (symmetric)."""
+    m = out.shape[0]
+    nf = Fflat.shape[0]
+    flat = out.reshape(m * m)
+    if nf > 0:
+        np.dot(yv[:nf], Fflat, flat)
     else:
-        out[:, :] = 0.0
-    nv = V.shape[0]
-    Y = np.zeros((nv, nv))
-    nl = term_ptr.shape[0] - 1
-    for r in range(nl):
-        yr = y[nf + r]
+        flat[:] = 0.0
+    Ysm[:, :] = 0.0
+    for r in range(term_ptr.shape[0] - 1):
+        yr = yv[nf + r]
         for t in range(term_ptr[r], term_ptr[r + 1]):
             a = term_a[t]
             b = term_b[t]
             c = 0.5 * yr * term_c[t]
-            Y[a, b] += c
-            Y[b, a] += c
-    out += V.T @ Y @ V
+            Ysm[a, b] += c
+            Ysm[b, a] += c
+    np.dot(Ysm, V, YV)
+    np.dot(V.T, YV, VtYV)
+    for p in range(m):
+        for q in range(m):
+            out[p, q] += VtYV[p, q]
 
 
 @njit(cache=True)
-def _schur(Linv_Z, L_U, Fh, V, term_ptr, term_a, term_b, term_c, M):
-    """M_ij = tr(A_i Z^{-1} A_j U) with Z^{-1} = Linv_Z' Linv_Z and U = L_U L_U'.
+def _schur(Li_Z, L_U, Fv, Fflat, Pu, Qz, Pz, WU, term_ptr, term_a, term_b, term_c,
+           B, Bh, Gh, Gflat, Mff, FQ, M):
+    """M_ij = tr(A_i Z^{-1} A_j U) with Z^{-1} = Li_Z' Li_Z and U = L_U L_U'.
 
-    Full rows: ``G_k' = L_U' F_k Linv_Z'`` for all k by two matrix products over the stacked
-    ``Fh = [F_1 ... F_nf]``, then ``M_ik = <G_i, G_k>``.  Low-rank rows: Gram matrices
-    ``P = V Z^{-1} V'``, ``Q = V U V'`` and ``W_k = V Z^{-1} F_k U V'``.
+    Full rows: ``G_k = Li_Z F_k L_U`` for all k by two products over the stacked ``F_k``, then
+    ``M_ik = <G_i, G_k>``.  Mixed: ``tr(F_k Z^{-1} sym(v_a v_b') U) = sym((U v_b)' F_k (Z^{-1} v_a))``
+    with ``Pu = U V'``, ``Qz = Z^{-1} V'`` and ``FQ`` the stacked ``F_k Qz``.  Low-rank: from the
+    Gram matrices ``Pz = V Z^{-1} V'`` and ``WU = V U V'``.
     """
     m = L_U.shape[0]
-    nf = Fh.shape[1] // m
+    nf = Fflat.shape[0]
     nl = term_ptr.shape[0] - 1
-    nv = V.shape[0]
-    X = V @ Linv_Z.T  # rows: (L_Z^{-1} v)'
-    Y = V @ L_U  # rows: (L_U' v)'
-    P = X @ X.T  # V Z^{-1} V'
-    Q = Y @ Y.T  # V U V'
     if nf > 0:
-        B1 = L_U.T @ Fh  # block k (columns): L_U' F_k
-        B2 = np.empty((nf * m, m))
+        np.dot(Fv, L_U, B)  # block k (rows k m .. k m + m - 1): F_k L_U
         for k in range(nf):
             for p in range(m):
                 for q in range(m):
-                    B2[k * m + p, q] = B1[p, k * m + q]
-        Gt = B2 @ Linv_Z.T  # block k (rows): G_k'
-        Gflat = Gt.reshape(nf, m * m)
-        Mff = Gflat @ Gflat.T
+                    Bh[p, k * m + q] = B[k * m + p, q]
+        np.dot(Li_Z, Bh, Gh)  # block k (columns): G_k
+        for k in range(nf):
+            for p in range(m):
+                for q in range(m):
+                    Gflat[k, p * m + q] = Gh[p, k * m + q]
+        np.dot(Gflat, Gflat.T, Mff)
         for i in range(nf):
             for k in range(nf):
                 M[i, k] = Mff[i, k]
-        C1 = Gt @ X.T  # block k (rows): G_k' X'
-        C2 = np.empty((m, nf * nv))
+        np.dot(Fv, Qz, FQ)  # block k (rows): F_k Z^{-1} V'
         for k in range(nf):
-            for p in range(m):
-                for q in range(nv):
-                    C2[p, k * nv + q] = C1[k * m + p, q]
-        Wt = Y @ C2  # block k (columns): W_k' = Y G_k' X'
-        for r in range(nl):
-            for k in range(nf):
+            base = k * m
+            for r in range(nl):
                 v = 0.0
                 for t in range(term_ptr[r], term_ptr[r + 1]):
                     a = term_a[t]
                     b = term_b[t]
-                    v += term_c[t] * 0.5 * (Wt[a, k * nv + b] + Wt[b, k * nv + a])
+                    acc = 0.0
+                    for p in range(m):
+                        acc += Pu[p, b] * FQ[base + p, a]
+                    if a != b:
+                        acc2 = 0.0
+                        for p in range(m):
+                            acc2 += Pu[p, a] * FQ[base + p, b]
+                        acc = 0.5 * (acc + acc2)
+                    v += term_c[t] * acc
                 M[nf + r, k] = v
                 M[k, nf + r] = v
     for r in range(nl):
@@ -382,8 +498,8 @@ def _schur(Linv_Z, L_U, Fh, V, term_ptr, term_a, term_b, term_c, M):
                 for t2 in range(term_ptr[q], term_ptr[q + 1]):
                     ga = term_a[t2]
                     de = term_b[t2]
-                    v += ct * term_c[t2] * 0.25 * (P[be, ga] * Q[de, al] + P[be, de] * Q[ga, al]
-                                                  + P[al, ga] * Q[de, be] + P[al, de] * Q[ga, be])
+                    v += ct * term_c[t2] * 0.25 * (Pz[be, ga] * WU[de, al] + Pz[be, de] * WU[ga, al]
+                                                  + Pz[al, ga] * WU[de, be] + Pz[al, de] * WU[ga, be])
             M[nf + r, nf + q] = v
             M[nf + q, nf + r] = v
 
@@ -404,7 +520,10 @@ def _solve_bordered(LM, fs, x2, fx2, use_s, M, rhs, rs, dy, x1, res):
         x1[i] += dy[i]
     ds = 0.0
     if use_s:
-        ds = (np.sum(fs * x1) - rs) / fx2
+        acc = 0.0
+        for i in range(ny):
+            acc += fs[i] * x1[i]
+        ds = (acc - rs) / fx2
         for i in range(ny):
             dy[i] = x1[i] - ds * x2[i]
     else:
@@ -414,12 +533,30 @@ def _solve_bordered(LM, fs, x2, fx2, use_s, M, rhs, rs, dy, x1, res):
 
 
 @njit(cache=True)
-def _ipm(C, F, Fh, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s,
+def _sym_step(Zi, AtD, U, base, tmp, T1, out, accumulate):
+    """out = sym(base + Zi AtD U), or out += sym(Zi AtD U) when ``accumulate``."""
+    m = U.shape[0]
+    np.dot(Zi, AtD, tmp)
+    np.dot(tmp, U, T1)
+    if accumulate:
+        for p in range(m):
+            for q in range(m):
+                out[p, q] += 0.5 * (T1[p, q] + T1[q, p])
+    else:
+        for p in range(m):
+            for q in range(m):
+                out[p, q] = 0.5 * (base[p, q] + base[q, p] + T1[p, q] + T1[q, p])
+
+
+@njit(cache=True)
+def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s,
          gap_tol, feas_tol, max_iter, trace_scale):
     """Infeasible-start HKM predictor-corrector; returns the best iterate seen (see module doc)."""
     m = C.shape[0]
     nf = F.shape[0]
+    nv = V.shape[0]
     Fflat = F.reshape(nf, m * m)
+    Fv = F.reshape(nf * m, m)
     nl = term_ptr.shape[0] - 1
     ny = nf + nl
     b = np.empty(ny)
@@ -443,8 +580,8 @@ def _ipm(C, F, Fh, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low
     normC = math.sqrt(np.sum(C * C))
     normb = math.sqrt(np.sum(b * b))
 
-    # infeasible start: U, Z multiples of I; slacks and multipliers positive, sum mu = 1
-    U = np.eye(m) * trace_scale
+    # -- work arrays, allocated once ------------------------------------------------------
+    U = np.eye(m) * trace_scale  # infeasible start: U, Z multiples of I; w, y positive
     Z = np.eye(m) * (1.0 + normC)
     w = slack.copy()
     y = slack.copy()
@@ -453,32 +590,65 @@ def _ipm(C, F, Fh, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low
             if fs[i] != 0.0:
                 y[i] = 1.0 / n_K
     s = 0.0
-
     L_U = np.zeros((m, m))
     L_Z = np.zeros((m, m))
-    Linv_Z = np.zeros((m, m))
-    Linv_U = np.zeros((m, m))
+    Li_Z = np.zeros((m, m))
+    Li_U = np.zeros((m, m))
+    Zi = np.empty((m, m))
+    Rd = np.empty((m, m))
+    AtY = np.empty((m, m))
+    AtD = np.empty((m, m))
+    ZiRdU = np.zeros((m, m))
+    Gm = np.empty((m, m))
+    extra = np.empty((m, m))
+    tmp = np.empty((m, m))
+    T1 = np.empty((m, m))
+    dU = np.empty((m, m))
+    dZ = np.empty((m, m))
+    dUa = np.zeros((m, m))
+    dZa = np.zeros((m, m))
+    VtYV = np.empty((m, m))
+    sw_W = np.empty((m, m))
+    sw_tmp = np.empty((m, m))
+    sw_trial = np.empty((m, m))
+    sw_factor = np.empty((m, m))
+    sw_d = np.empty(m)
+    sw_e = np.zeros(max(m - 1, 1))
+    sw_v = np.empty(m)
+    sw_p = np.empty(m)
+    Pu = np.empty((m, nv))
+    Qz = np.empty((m, nv))
+    XVt = np.empty((m, nv))
+    WU = np.empty((nv, nv))
+    Pz = np.empty((nv, nv))
+    VXV = np.empty((nv, nv))
+    Ysm = np.empty((nv, nv))
+    YV = np.empty((nv, m))
+    B = np.empty((nf * m, m))
+    Bh = np.empty((m, nf * m))
+    Gh = np.empty((m, nf * m))
+    Gflat = np.empty((nf, m * m))
+    Mff = np.empty((nf, nf))
+    FQ = np.empty((nf * m, nv))
     M = np.zeros((ny, ny))
     LM = np.zeros((ny, ny))
     AU = np.empty(ny)
-    AtY = np.empty((m, m))
-    AtD = np.empty((m, m))
+    rp = np.empty(ny)
     AG = np.empty(ny)
     AdU = np.empty(ny)
+    AZiRdU = np.zeros(ny)
+    rhs = np.empty(ny)
+    cw = np.empty(ny)
     ddy = np.empty(ny)
-    step_fraction = 0.98
-    full_step = 1.0 / step_fraction
     x1 = np.empty(ny)
     x2 = np.zeros(ny)
     res = np.empty(ny)
     dy = np.empty(ny)
     dw = np.empty(ny)
-    dU = np.empty((m, m))
-    dZ = np.empty((m, m))
-    dUa = np.zeros((m, m))
-    dZa = np.zeros((m, m))
     dwa = np.zeros(ny)
     dya = np.zeros(ny)
+    step_fraction = 0.98
+    full_step = 1.0 / step_fraction
 
     best_U = U.copy()
     best_y = y.copy()
@@ -494,21 +664,43 @@ def _ipm(C, F, Fh, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low
         if not _cholesky(U, L_U) or not _cholesky(Z, L_Z):
             status = _FAILED
             break
-        _lower_inverse(L_Z, Linv_Z)
-        _lower_inverse(L_U, Linv_U)
-        Zi = Linv_Z.T @ Linv_Z
+        _lower_inverse(L_Z, Li_Z)
+        _lower_inverse(L_U, Li_U)
+        np.dot(Li_Z.T, Li_Z, Zi)
 
-        _apply_A(U, Fflat, V, term_ptr, term_a, term_b, term_c, AU)
-        rp = b - AU + slack * w - fs * s
-        _apply_At(y, Fflat, V, term_ptr, term_a, term_b, term_c, AtY)
-        Rd = C - AtY - Z
-        rs = c_s - np.sum(fs * y) if use_s else 0.0
-        pobj = np.sum(C * U) + c_s * s
-        dobj = np.sum(b * y)
-        mu = (np.sum(U * Z) + np.sum(slack * w * y)) / (m + n_slack)
+        # residuals; A(U) from the Gram matrix V U V' (kept for the Schur complement)
+        if nf > 0:
+            np.dot(Fflat, U.reshape(m * m), AU[:nf])
+        np.dot(U, V.T, Pu)
+        np.dot(V, Pu, WU)
+        _low_values(WU, nf, term_ptr, term_a, term_b, term_c, AU)
+        _apply_At(y, Fflat, V, term_ptr, term_a, term_b, term_c, Ysm, YV, VtYV, AtY)
+        sum_fy = 0.0
+        dobj = 0.0
+        wy = 0.0
+        pinf2 = 0.0
+        for i in range(ny):
+            rp[i] = b[i] - AU[i] + slack[i] * w[i] - fs[i] * s
+            pinf2 += rp[i] * rp[i]
+            sum_fy += fs[i] * y[i]
+            dobj += b[i] * y[i]
+            wy += slack[i] * w[i] * y[i]
+        rd2 = 0.0
+        pobj = c_s * s
+        uz = 0.0
+        for p in range(m):
+            for q in range(m):
+                rd = C[p, q] - AtY[p, q] - Z[p, q]
+                Rd[p, q] = rd
+                rd2 += rd * rd
+                pobj += C[p, q] * U[p, q]
+                uz += U[p, q] * Z[p, q]
+        rs = c_s - sum_fy if use_s else 0.0
+        mu = (uz + wy) / (m + n_slack)
         rel_gap = abs(pobj - dobj) / (1.0 + abs(pobj) + abs(dobj))
-        pinf = math.sqrt(np.sum(rp * rp)) / (1.0 + normb)
-        dinf = (math.sqrt(np.sum(Rd * Rd)) + abs(rs)) / (1.0 + normC)
+        pinf = math.sqrt(pinf2) / (1.0 + normb)
+        norm_rd = math.sqrt(rd2)
+        dinf = (norm_rd + abs(rs)) / (1.0 + normC)
         merit = max(rel_gap / gap_tol, max(pinf, dinf) / feas_tol)
         if merit < best_merit:
             best_merit = merit
@@ -530,10 +722,13 @@ def _ipm(C, F, Fh, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low
         if dobj > 1e6 * (1.0 + abs(pobj)) and dobj > 1e6:
             Ray = -AtY / dobj
             lo = np.linalg.eigvalsh(0.5 * (Ray + Ray.T))[0]
-            if lo > -1e-8 * (1.0 + normC / dobj) and abs(np.sum(fs * y)) / dobj < 1e-6:
+            if lo > -1e-8 * (1.0 + normC / dobj) and abs(sum_fy) / dobj < 1e-6:
                 status = _INFEASIBLE
                 break
-        if np.trace(U) > 1e10 * trace_scale:
+        trace_U = 0.0
+        for p in range(m):
+            trace_U += U[p, p]
+        if trace_U > 1e10 * trace_scale:
             status = _UNBOUNDED
             break
         # near the end round-off in the Newton step caps the primal accuracy; stop when the
@@ -542,7 +737,10 @@ def _ipm(C, F, Fh, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low
             status = _STALLED
             break
 
-        _schur(Linv_Z, L_U, Fh, V, term_ptr, term_a, term_b, term_c, M)
+        np.dot(Zi, V.T, Qz)
+        np.dot(V, Qz, Pz)
+        _schur(Li_Z, L_U, Fv, Fflat, Pu, Qz, Pz, WU, term_ptr, term_a, term_b, term_c,
+               B, Bh, Gh, Gflat, Mff, FQ, M)
         diag_max = 0.0
         for i in range(ny):
             if slack[i] > 0.0:
@@ -566,39 +764,56 @@ def _ipm(C, F, Fh, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low
         fx2 = 1.0
         if use_s:
             _chol_solve(LM, fs, x2)
-            fx2 = np.sum(fs * x2)
+            fx2 = 0.0
+            for i in range(ny):
+                fx2 += fs[i] * x2[i]
 
         ds = 0.0
         sigma = 0.0
         ap = 0.0
         ad = 0.0
         # once a full dual step was taken Rd is round-off only: drop its (costly) terms
-        dual_feasible = math.sqrt(np.sum(Rd * Rd)) <= 1e-14 * (1.0 + normC)
-        ZiRdU = np.zeros((m, m)) if dual_feasible else Zi @ Rd @ U
-        AZiRdU = np.zeros(ny)
-        if not dual_feasible:
-            _apply_A(ZiRdU, Fflat, V, term_ptr, term_a, term_b, term_c, AZiRdU)
+        dual_feasible = norm_rd <= 1e-14 * (1.0 + normC)
+        if dual_feasible:
+            ZiRdU[:, :] = 0.0
+            AZiRdU[:] = 0.0
+        else:
+            np.dot(Zi, Rd, tmp)
+            np.dot(tmp, U, ZiRdU)
+            _apply_A(ZiRdU, Fflat, V, term_ptr, term_a, term_b, term_c, XVt, VXV, AZiRdU)
         for phase in range(2):
             # Gm = target Z^{-1} - U - Z^{-1} Rd U - Z^{-1} (dZa dUa); A(U) is known already
             if phase == 0:
-                Gm = -U - ZiRdU
-                cw = -w * y
-                rhs = rp + AU + AZiRdU
+                for p in range(m):
+                    for q in range(m):
+                        Gm[p, q] = -U[p, q] - ZiRdU[p, q]
+                for i in range(ny):
+                    cw[i] = -w[i] * y[i]
+                    rhs[i] = rp[i] + AU[i] + AZiRdU[i]
             else:
                 target = sigma * mu
-                extra = Zi @ (target * np.eye(m) - dZa @ dUa)
-                Gm = extra - U - ZiRdU
-                cw = target - w * y - dwa * dya
-                _apply_A(extra, Fflat, V, term_ptr, term_a, term_b, term_c, AG)
-                rhs = rp + AU + AZiRdU - AG
+                np.dot(dZa, dUa, tmp)
+                for p in range(m):
+                    for q in range(m):
+                        tmp[p, q] = -tmp[p, q]
+                    tmp[p, p] += target
+                np.dot(Zi, tmp, extra)
+                for p in range(m):
+                    for q in range(m):
+                        Gm[p, q] = extra[p, q] - U[p, q] - ZiRdU[p, q]
+                _apply_A(extra, Fflat, V, term_ptr, term_a, term_b, term_c, XVt, VXV, AG)
+                for i in range(ny):
+                    cw[i] = target - w[i] * y[i] - dwa[i] * dya[i]
+                    rhs[i] = rp[i] + AU[i] + AZiRdU[i] - AG[i]
             for i in range(ny):
                 if slack[i] > 0.0:
                     rhs[i] += cw[i] / y[i]
             ds = _solve_bordered(LM, fs, x2, fx2, use_s, M, rhs, rs, dy, x1, res)
-            _apply_At(dy, Fflat, V, term_ptr, term_a, term_b, term_c, AtD)
-            dZ[:, :] = Rd - AtD
-            T1 = Gm + Zi @ AtD @ U
-            dU[:, :] = 0.5 * (T1 + T1.T)
+            _apply_At(dy, Fflat, V, term_ptr, term_a, term_b, term_c, Ysm, YV, VtYV, AtD)
+            for p in range(m):
+                for q in range(m):
+                    dZ[p, q] = Rd[p, q] - AtD[p, q]
+            _sym_step(Zi, AtD, U, Gm, tmp, T1, dU, False)
             for i in range(ny):
                 if slack[i] > 0.0:
                     dw[i] = (cw[i] - w[i] * dy[i]) / y[i]
@@ -607,9 +822,9 @@ def _ipm(C, F, Fh, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low
             if phase == 1 and rel_gap < 1e-4:
                 # Round-off in Z^{-1} (huge near the end) makes A(dU) drift from what the Schur
                 # system promised, which would stall the primal residual near 1e-8: refine the
-                # Newton step once against the residual of its primal equation (late iterations only:
-                # before that the error is far below the residual itself).
-                _apply_A(dU, Fflat, V, term_ptr, term_a, term_b, term_c, AdU)
+                # Newton step once against the residual of its primal equation (late iterations
+                # only: before that the error is far below the residual itself).
+                _apply_A(dU, Fflat, V, term_ptr, term_a, term_b, term_c, XVt, VXV, AdU)
                 mismatch = 0.0
                 for i in range(ny):
                     res[i] = rp[i] - AdU[i] + slack[i] * dw[i] - fs[i] * ds
@@ -617,24 +832,29 @@ def _ipm(C, F, Fh, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low
                 if mismatch > 0.0:
                     rhs[:] = res
                     dds = _solve_bordered(LM, fs, x2, fx2, use_s, M, rhs, 0.0, ddy, x1, res)
-                    _apply_At(ddy, Fflat, V, term_ptr, term_a, term_b, term_c, AtD)
-                    T1 = Zi @ AtD @ U
+                    _apply_At(ddy, Fflat, V, term_ptr, term_a, term_b, term_c, Ysm, YV, VtYV, AtD)
+                    _sym_step(Zi, AtD, U, Gm, tmp, T1, dU, True)
                     for p in range(m):
                         for q in range(m):
-                            dU[p, q] += 0.5 * (T1[p, q] + T1[q, p])
                             dZ[p, q] -= AtD[p, q]
                     for i in range(ny):
                         dy[i] += ddy[i]
                         if slack[i] > 0.0:
                             dw[i] -= w[i] * ddy[i] / y[i]
                     ds += dds
-            ap = min(_max_step_psd(Linv_U, dU, full_step), _max_step_vec(w, dw, slack))
-            ad = min(_max_step_psd(Linv_Z, dZ, full_step), _max_step_vec(y, dy, slack))
+            ap = min(_max_step_psd(Li_U, dU, full_step, sw_W, sw_tmp, sw_trial, sw_factor, sw_d, sw_e,
+                                   sw_v, sw_p), _max_step_vec(w, dw, slack))
+            ad = min(_max_step_psd(Li_Z, dZ, full_step, sw_W, sw_tmp, sw_trial, sw_factor, sw_d, sw_e,
+                                   sw_v, sw_p), _max_step_vec(y, dy, slack))
             if phase == 0:
                 apa = min(1.0, ap)
                 ada = min(1.0, ad)
-                gap_a = (np.sum((U + apa * dU) * (Z + ada * dZ))
-                         + np.sum(slack * (w + apa * dw) * (y + ada * dy)))
+                gap_a = 0.0
+                for p in range(m):
+                    for q in range(m):
+                        gap_a += (U[p, q] + apa * dU[p, q]) * (Z[p, q] + ada * dZ[p, q])
+                for i in range(ny):
+                    gap_a += slack[i] * (w[i] + apa * dw[i]) * (y[i] + ada * dy[i])
                 ratio = max(gap_a / (m + n_slack), 0.0) / mu
                 sigma = ratio * ratio * ratio
                 dUa[:, :] = dU
@@ -643,13 +863,18 @@ def _ipm(C, F, Fh, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low
                 dya[:] = dy
         ap = min(1.0, step_fraction * ap)
         ad = min(1.0, step_fraction * ad)
-        U = U + ap * dU
-        U = 0.5 * (U + U.T)
-        w = w + ap * dw
+        for p in range(m):
+            for q in range(p + 1):
+                u_new = U[p, q] + ap * 0.5 * (dU[p, q] + dU[q, p])
+                U[p, q] = u_new
+                U[q, p] = u_new
+                z_new = Z[p, q] + ad * 0.5 * (dZ[p, q] + dZ[q, p])
+                Z[p, q] = z_new
+                Z[q, p] = z_new
+        for i in range(ny):
+            w[i] += ap * dw[i]
+            y[i] += ad * dy[i]
         s = s + ap * ds
-        y = y + ad * dy
-        Z = Z + ad * dZ
-        Z = 0.5 * (Z + Z.T)
         if ap < 1e-10 and ad < 1e-10:
             status = _STALLED
             break
@@ -661,15 +886,186 @@ def _ipm(C, F, Fh, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low
     return status, it, best_it, best_U, best_y, best_s, info
 
 
-def _check_options(tol, feas_tol, max_iter) -> None:
+# -- compiled post-processing: the certificate and the checks against the FULL data ----------
+@njit(cache=True)
+def _dual_slack_extremes(C, T, mu, S, eta, h, nu, rl, rr, zeta, lam):
+    """``(lambda_min lower end, ||Z||_F)`` of ``Z`` of :func:`.sdp.dual_slack` (scaled units)."""
+    m = C.shape[0]
+    Z = C.copy()
+    for k in range(T.shape[0]):
+        c = mu[k]
+        if c != 0.0:
+            for p in range(m):
+                for q in range(m):
+                    Z[p, q] -= c * T[k, p, q]
+    for l in range(S.shape[0]):
+        c = eta[l]
+        if c != 0.0:
+            for p in range(m):
+                for q in range(m):
+                    Z[p, q] -= c * S[l, p, q]
+    for j in range(h.shape[0]):
+        c = nu[j]
+        if c != 0.0:
+            for p in range(m):
+                hp = c * h[j, p]
+                for q in range(m):
+                    Z[p, q] += hp * h[j, q]
+    for r in range(rl.shape[0]):
+        c = 0.5 * zeta[r]
+        if c != 0.0:
+            for p in range(m):
+                for q in range(m):
+                    Z[p, q] -= c * (rl[r, p] * rr[r, q] + rr[r, p] * rl[r, q])
+    Z[m - 1, m - 1] -= lam
+    norm = 0.0
+    for p in range(m):
+        for q in range(p):
+            a = 0.5 * (Z[p, q] + Z[q, p])
+            Z[p, q] = a
+            Z[q, p] = a
+    for p in range(m):
+        for q in range(m):
+            norm += Z[p, q] * Z[p, q]
+    d = np.empty(m)
+    e = np.zeros(max(m - 1, 1))
+    _tridiagonalise(Z, d, e, np.empty(m), np.empty(m))
+    smallest, _ = _extreme_eigenvalues(d, e[:max(m - 1, 0)] if m > 1 else e[:0])
+    return smallest, math.sqrt(norm)
+
+
+@njit(cache=True)
+def _primal_check(C, T, S, S_rhs, h, rl, rr, U, rank_tol, t_values, s_values):
+    """Symmetrise ``U`` in place; return ``(tr(C U), residual, rank, lambda_min)`` and fill the
+    values ``tr(T_k U)`` and ``tr(S_l U)`` of every row (see :func:`.sdp.relaxation_residual`)."""
+    m = U.shape[0]
+    for p in range(m):
+        for q in range(p):
+            a = 0.5 * (U[p, q] + U[q, p])
+            U[p, q] = a
+            U[q, p] = a
+    trCU = 0.0
+    for p in range(m):
+        for q in range(m):
+            trCU += C[p, q] * U[p, q]
+    for k in range(T.shape[0]):
+        v = 0.0
+        for p in range(m):
+            for q in range(m):
+                v += T[k, p, q] * U[p, q]
+        t_values[k] = v
+    worst = abs(U[m - 1, m - 1] - 1.0)
+    for l in range(S.shape[0]):
+        v = 0.0
+        for p in range(m):
+            for q in range(m):
+                v += S[l, p, q] * U[p, q]
+        s_values[l] = v
+        worst = max(worst, S_rhs[l] - v)
+    for j in range(h.shape[0]):
+        v = 0.0
+        for p in range(m):
+            acc = 0.0
+            for q in range(m):
+                acc += U[p, q] * h[j, q]
+            v += h[j, p] * acc
+        worst = max(worst, v - 1.0)
+    for r in range(rl.shape[0]):
+        v = 0.0
+        for p in range(m):
+            acc = 0.0
+            for q in range(m):
+                acc += U[p, q] * rr[r, q]
+            v += rl[r, p] * acc
+        worst = max(worst, -v)
+    A = U.copy()
+    d = np.empty(m)
+    e = np.zeros(max(m - 1, 1))
+    _tridiagonalise(A, d, e, np.empty(m), np.empty(m))
+    ee = e[:max(m - 1, 0)] if m > 1 else e[:0]
+    smallest, largest = _extreme_eigenvalues(d, ee)
+    worst = max(worst, -smallest, 0.0)
+    rank = 0
+    if largest > 0.0:
+        rank = m - _count_below(d, ee, rank_tol * largest)
+    return trCU, worst, rank, smallest
+
+
+def _compiled_slack_min(data: SDPData):
+    """The ``slack_extremes`` hook of :func:`.sdp.certify_dual`, compiled."""
+    lay = layout(data)
+
+    def extremes(lam, mu, nu, eta, zeta):
+        return _dual_slack_extremes(lay.C, lay.T, mu, lay.S, eta, lay.h, nu, lay.rlt_left,
+                                    lay.rlt_right, zeta, float(lam))
+
+    return extremes
+
+
+# -- the driver ----------------------------------------------------------------------------------
+def _check_options(tol, feas_tol, max_iter, constraint_generation) -> None:
     for name, value in (("tol", tol), ("feas_tol", feas_tol)):
         if not (isinstance(value, float | int) and 0.0 < value < 1.0):
             raise SettingsError(f"{name}: expected a number in (0, 1), got {value!r}")
     if not (isinstance(max_iter, int) and max_iter > 0):
         raise SettingsError(f"max_iter: expected a positive integer, got {max_iter!r}")
+    if constraint_generation not in (None, True, False):
+        raise SettingsError(f"constraint_generation: expected True, False or None (automatic), "
+                            f"got {constraint_generation!r}")
 
 
-def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter: int = 60) -> SDPSolution:
+def _run_kernel(data: SDPData, lay: FastLayout, F, F_rhs, F_s, tol, feas_tol, max_iter, trace_scale):
+    with np.errstate(all="ignore"):
+        return _ipm(lay.C, F, F_rhs, F_s, lay.V, lay.term_ptr, lay.term_a, lay.term_b, lay.term_c,
+                    lay.low_rhs, lay.low_slack, lay.use_s, float(tol), float(feas_tol), int(max_iter),
+                    float(trace_scale))
+
+
+def _initial_guess(data: SDPData) -> np.ndarray:
+    """A cheap point ``x = [u; 1]``: the minimiser of ``J`` scaled back into the bounds."""
+    m = data.size
+    n = m - 1
+    x = np.zeros(m)
+    x[-1] = 1.0
+    Q, q = data.C[:n, :n], data.C[:n, n]
+    try:
+        u = -np.linalg.solve(Q + 1e-9 * (1.0 + np.abs(np.diag(Q)).max()) * np.eye(n), q)
+    except np.linalg.LinAlgError:
+        return x
+    if not np.all(np.isfinite(u)):
+        return x
+    if data.J:
+        # largest a in [0, 1] with |a h_j'[u; 0] + h_j'e| <= 1 for all j (feasible at a = 0 if any)
+        slope = data.h[:, :n] @ u
+        offset = data.h[:, n]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            upper = np.where(slope > 0, (1.0 - offset) / slope, np.where(slope < 0, (-1.0 - offset) / slope,
+                                                                          np.inf))
+        a = float(np.clip(np.min(upper), 0.0, 1.0))
+        u = a * u
+    x[:n] = u
+    return x
+
+
+def _initial_working_set(data: SDPData, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of the first subproblem: the ``size`` smallest terms and the separation rows with the
+    smallest slack at the rank-one matrix of :func:`_initial_guess`."""
+    x = _initial_guess(data)
+    t_index = np.zeros(0, dtype=np.int64)
+    s_index = np.zeros(0, dtype=np.int64)
+    if data.K:
+        values = np.einsum("i,kij,j->k", x, data.T, x)
+        take = min(data.K, size)
+        t_index = np.sort(np.argpartition(values, take - 1)[:take]) if take < data.K else np.arange(data.K)
+    if data.L:
+        slack = np.einsum("i,lij,j->l", x, data.S, x) - data.S_rhs
+        take = min(data.L, size)
+        s_index = np.sort(np.argpartition(slack, take - 1)[:take]) if take < data.L else np.arange(data.L)
+    return t_index, s_index
+
+
+def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter: int = 60,
+          constraint_generation: bool | None = None) -> SDPSolution:
     """Solve the relaxation (14) by the dense HKM predictor-corrector method (see module docstring).
 
     Parameters
@@ -681,45 +1077,113 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
     feas_tol
         Relative primal and dual residuals at which to stop.
     max_iter
-        Iteration limit.
+        Iteration limit (of each subproblem with constraint generation).
+    constraint_generation
+        Solve with a working set of the full rows (terms and separation constraints), adding
+        the violated ones until none is (module docstring).  None (default): when there are more
+        than :data:`CG_MIN_ROWS` full rows.  The result is that of the full SDP either way.
 
     Returns
     -------
     SDPSolution
-        Never raises on numerical trouble.  The first call compiles the kernel (cached on disk).
+        Never raises on numerical trouble.  The first call compiles the kernels (cached on disk).
+        ``iterations`` counts the iterations of all subproblems; ``message`` reports the rounds.
     """
-    _check_options(tol, feas_tol, max_iter)
+    _check_options(tol, feas_tol, max_iter, constraint_generation)
     start = time.perf_counter()
     lay = layout(data)
     trace_scale = 1.0
     if math.isfinite(data.trace_bound):
         trace_scale = max(1.0, data.trace_bound / lay.m)
-    with np.errstate(all="ignore"):
-        status, iterations, best_iteration, U, y, s, info = _ipm(
-            lay.C, lay.F, lay.Fh, lay.F_rhs, lay.F_s, lay.V, lay.term_ptr, lay.term_a, lay.term_b,
-            lay.term_c, lay.low_rhs, lay.low_slack, lay.use_s, float(tol), float(feas_tol), int(max_iter),
-            float(trace_scale))
+    K, L, J = lay.K, lay.L, lay.J
+    use_cg = constraint_generation if constraint_generation is not None else lay.n_full > CG_MIN_ROWS
+    use_cg = bool(use_cg) and lay.n_full > 1 and math.isfinite(data.trace_bound)
+
+    t_values = np.empty(K)
+    s_values = np.empty(L)
+    if use_cg:
+        t_index, s_index = _initial_working_set(data, max(4, lay.m // 2))
+    else:
+        t_index = s_index = None
+    total_iterations = 0
+    rounds = 0
+    gave_up = False
+    while True:
+        rounds += 1
+        F, F_rhs, F_s = lay.full_rows(t_index, s_index)
+        status, iterations, _best, U, y, s, _info = _run_kernel(data, lay, F, F_rhs, F_s, tol, feas_tol,
+                                                                max_iter, trace_scale)
+        total_iterations += iterations
+        if t_index is None:
+            break
+        failed = status in (_UNBOUNDED, _FAILED, _FAILED_SCHUR) or not bool(
+            np.all(np.isfinite(U)) and np.all(np.isfinite(y)))
+        if status == _INFEASIBLE:
+            break  # a subproblem is a relaxation of the full SDP: that one is infeasible too
+        if failed or rounds >= _CG_MAX_ROUNDS:
+            t_index = s_index = None  # give up on the working set: one solve of the whole SDP
+            gave_up = True
+            continue
+        trCU, residual, rank, _ = _primal_check(lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left,
+                                                lay.rlt_right, U, RANK_TOLERANCE, t_values, s_values)
+        # rows the subproblem left out and its solution violates: s > tr(T_k U), tr(S_l U) < rhs
+        threshold = max(feas_tol, 1e-3 * tol) * (1.0 + abs(s))
+        t_viol = np.flatnonzero(t_values < s - threshold) if K else t_values[:0].astype(np.int64)
+        s_viol = (np.flatnonzero(s_values < lay.S_rhs - max(feas_tol, 1e-3 * tol) * (1.0 + lay.S_rhs))
+                  if L else s_values[:0].astype(np.int64))
+        t_new = np.setdiff1d(t_viol, t_index, assume_unique=True)
+        s_new = np.setdiff1d(s_viol, s_index, assume_unique=True)
+        if t_new.size == 0 and s_new.size == 0:
+            break
+        # the most violated first, a bounded number per round (each adds a row to the Schur system)
+        per_round = max(4, lay.m // 4)
+        if t_new.size > per_round:
+            t_new = t_new[np.argsort(t_values[t_new])[:per_round]]
+        if s_new.size > per_round:
+            s_new = s_new[np.argsort((s_values - lay.S_rhs)[s_new])[:per_round]]
+        t_index = np.union1d(t_index, t_new)
+        s_index = np.union1d(s_index, s_new)
+
     elapsed = 1e3 * (time.perf_counter() - start)
     if status == _INFEASIBLE:
         return failed_solution(SDPStatus.INFEASIBLE, "fast", "Farkas certificate of primal infeasibility",
-                               iterations, elapsed)
+                               total_iterations, elapsed)
     if status == _UNBOUNDED:
         return failed_solution(SDPStatus.UNBOUNDED, "fast", "U diverges: the rows do not bound u",
-                               iterations, elapsed)
+                               total_iterations, elapsed)
     if status in (_FAILED, _FAILED_SCHUR) or not (np.all(np.isfinite(U)) and np.all(np.isfinite(y))):
         which = "the Schur complement" if status == _FAILED_SCHUR else "U or Z"
         return failed_solution(SDPStatus.FAILED, "fast", f"factorisation of {which} failed",
-                               iterations, elapsed)
-    K, J = lay.K, lay.J
-    nf = lay.n_full
-    # y = [mu (K), eta (L), lam, nu (J; rows -h h'), zeta (R)]
-    cert = certify_dual(data, y[nf], y[:K], y[nf + 1:nf + 1 + J], y[K:nf], y[nf + 1 + J:])
+                               total_iterations, elapsed)
+
+    # multipliers of the full problem: zero for the rows left out of the working set
+    kw = K if t_index is None else t_index.size
+    nf = F.shape[0]
+    mu = np.zeros(K)
+    eta = np.zeros(L)
+    if t_index is None:
+        mu[:] = y[:K]
+        eta[:] = y[K:nf]
+    else:
+        mu[t_index] = y[:kw]
+        eta[s_index] = y[kw:nf]
+    cert = certify_dual(data, y[nf], mu, y[nf + 1:nf + 1 + J], eta, y[nf + 1 + J:],
+                        slack_extremes=_compiled_slack_min(data))
+    trCU, residual, rank, _ = _primal_check(lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left,
+                                            lay.rlt_right, U, RANK_TOLERANCE, t_values, s_values)
+    smallest_term = float(np.min(t_values)) if K else 0.0
     if status == _CONVERGED:
         sdp_status, message = SDPStatus.OPTIMAL, ""
     elif status == _MAX_ITER:
         sdp_status, message = SDPStatus.MAX_ITERATIONS, f"no convergence in {max_iter} iterations"
     else:
         sdp_status, message = SDPStatus.INACCURATE, "steps stalled before the tolerance"
-    del best_iteration, info
-    return finish_solution(data, U, s, cert, sdp_status, iterations,
-                           1e3 * (time.perf_counter() - start), "fast", message=message)
+    if use_cg:
+        note = (f"constraint generation: {rounds} rounds, {nf} of {K + L} rows" if not gave_up else
+                f"constraint generation: {rounds - 1} rounds, then the whole SDP")
+        message = f"{message}; {note}" if message else note
+    # (U, s) feasible for every epigraph row: s at most the smallest term of the full data
+    s_full = min(float(s), smallest_term) if K else 0.0
+    return assemble_solution(data, U, s_full, cert, sdp_status, total_iterations,
+                             1e3 * (time.perf_counter() - start), "fast", message,
+                             residual=residual, rank=rank, primal_objective=trCU - smallest_term)
