@@ -129,7 +129,8 @@ def bench_case(case: BenchCase, episodes: int = 3, reference_steps: int = 60, se
     fast_solve = np.array([c[2] for c in last_episode])
     fast_step_last = np.array(traj.step_ms)[-len(last_episode):] if len(last_episode) else np.array([])
     # the reference path on evenly spaced steps of the last episode
-    idx = np.unique(np.linspace(0, len(last_episode) - 1, min(reference_steps, len(last_episode))).astype(int))
+    n_ref = min(reference_steps, len(last_episode))
+    idx = np.unique(np.linspace(0, len(last_episode) - 1, n_ref).astype(int)) if n_ref > 0 else []
     rng = np.random.default_rng(seed)
     ref_step, sdp_rel, not_worse = [], [], []
     for i in idx:
@@ -158,6 +159,25 @@ def bench_case(case: BenchCase, episodes: int = 3, reference_steps: int = 60, se
     }
 
 
+def bench_plain(episodes: int = 5, seed: int = 0) -> dict:
+    """The plain controller (4) on the example: identification, QP and whole step, in ms."""
+    scenario = bank_scenario(2, 10, 10, noise=0.005)
+    settings = scenario.controller.replace(kind="plain")
+    simulate(scenario, settings, steps=15, seed=seed + 1000)
+    ident, qp, total = [], [], []
+    for e in range(episodes):
+        traj = simulate(scenario, settings, seed=seed + e)
+        ident.extend(traj.extra["ident_ms"].tolist())
+        qp.extend(traj.extra["qp_ms"].tolist())
+        total.extend(traj.step_ms.tolist())
+    return {
+        "steps": len(total),
+        "identification_median_ms": _percentile(ident, 50), "identification_p99_ms": _percentile(ident, 99),
+        "qp_median_ms": _percentile(qp, 50), "qp_p99_ms": _percentile(qp, 99),
+        "step_median_ms": _percentile(total, 50), "step_p99_ms": _percentile(total, 99),
+    }
+
+
 def format_table(rows: list[dict]) -> str:
     head = (f"{'size':34s} {'fast med':>9s} {'fast p99':>9s} {'ref med':>9s} {'ref p99':>9s} "
             f"{'ratio':>7s} {'SDP rel diff':>12s} {'obj<=ref':>8s}")
@@ -176,6 +196,11 @@ def run_bench(json_path: str | None = None, repeats: int | None = None, quick: b
     cases = [BenchCase(2, 10, 10), BenchCase(4, 20, 20)]
     episodes = 1 if quick else (repeats or 3)
     ref_steps = 20 if quick else 60
+    plain = bench_plain(episodes=2 if quick else 5)
+    print(f"plain controller (N=2, T_b=T_f=10, {plain['steps']} steps): "
+          f"identification {plain['identification_median_ms']:.3f} ms median / "
+          f"{plain['identification_p99_ms']:.3f} p99; QP {plain['qp_median_ms']:.3f} / {plain['qp_p99_ms']:.3f}; "
+          f"whole step {plain['step_median_ms']:.3f} / {plain['step_p99_ms']:.3f}", flush=True)
     rows = []
     for case in cases:
         rows.append(bench_case(case, episodes=episodes, reference_steps=ref_steps))
@@ -185,5 +210,5 @@ def run_bench(json_path: str | None = None, repeats: int | None = None, quick: b
     if json_path:
         from .io import atomic_write_text
 
-        atomic_write_text(json_path, json.dumps(rows, indent=2) + "\n")
+        atomic_write_text(json_path, json.dumps({"plain": plain, "discriminating": rows}, indent=2) + "\n")
     return rows

@@ -33,7 +33,7 @@ from .identification import Identification, IdentificationSettings, Identifier
 from .models import ModelBank
 from .problems import TrackingMatrices, TrackingStep, tracking_matrices, tracking_step
 from .settings import ControllerKind, ControllerSettings
-from .solvers.discrimination_solver import solve_discrimination
+from .solvers.discrimination_solver import solve_discrimination, warm_up
 from .solvers.problem import DiscriminationProblem, DiscriminationResult, QuadraticTerms, SolveStatus
 from .solvers.qp import QPResult, QPStatus, least_output_widening, solve_tracking_qp
 
@@ -113,6 +113,9 @@ def _solve_status(value) -> SolveStatus:
         return SolveStatus.FAILED
 
 
+_WARMED: set[tuple[str, str]] = set()
+
+
 def _qp_status(result: QPResult) -> SolveStatus:
     return {
         QPStatus.OPTIMAL: SolveStatus.OPTIMAL,
@@ -182,6 +185,8 @@ class Controller:
         self._solve_fn = solve_discrimination if solve_fn is None else solve_fn
         self._qp_fn = solve_tracking_qp if qp_fn is None else qp_fn
         self.reset()
+        if settings.kind.is_nonconvex and solve_fn is None:
+            self._warm_up()
 
     # ------------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -197,6 +202,18 @@ class Controller:
         seeds = np.random.SeedSequence(s.seed).spawn(2)
         self._rng = np.random.default_rng(seeds[0])
         self._dither_rng = np.random.default_rng(seeds[1])
+
+    def _warm_up(self) -> None:
+        """Run the solver path once per process, so that no control step pays for compiling
+        (or loading from the on-disk cache) the kernels it dispatches to."""
+        key = (self.settings.kind.value, self.settings.sdp_solver)
+        if key in _WARMED:
+            return
+        warm_up(self.settings.sdp_solver)
+        for k in range(2):
+            self.step(None if k == 0 else 0.0, 0.0)
+        self.reset()
+        _WARMED.add(key)
 
     @property
     def u_prev(self) -> float:
