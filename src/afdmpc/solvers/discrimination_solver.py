@@ -262,7 +262,10 @@ def solve_discrimination(problem: DiscriminationProblem, method: str = "refined"
         data = relax(problem, tighten=tighten)
         sol = solve_sdp(data, sdp_solver)
         used = sdp_solver
-        if sdp_fallback is not None and sdp_fallback != sdp_solver and _needs_fallback(sol):
+        if sdp_fallback == sdp_solver:
+            # the fallback must be another backend: Clarabel's is the fast solver, and vice versa
+            sdp_fallback = "fast" if sdp_solver == "clarabel" else "clarabel"
+        if sdp_fallback is not None and _needs_fallback(sol):
             info.update(sdp_first_status=sol.status.value, sdp_first_message=sol.message)
             try:
                 second = solve_sdp(data, sdp_fallback)

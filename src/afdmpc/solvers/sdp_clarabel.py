@@ -145,9 +145,15 @@ def solve(data: SDPData, *, tol: float = 1e-9, max_iter: int = 200, verbose: boo
         raise SettingsError(f"max_iter: expected a positive integer, got {max_iter!r}")
     start = time.perf_counter()
     mats = build_matrices(data) if matrices is None else matrices
-    solver = clarabel.DefaultSolver(mats["P"], mats["q"], mats["A"], mats["b"], mats["cones"],
-                                    _settings(float(tol), max_iter, verbose))
-    result = solver.solve()
+    try:
+        solver = clarabel.DefaultSolver(mats["P"], mats["q"], mats["A"], mats["b"], mats["cones"],
+                                        _settings(float(tol), max_iter, verbose))
+        result = solver.solve()
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException as exc:  # noqa: BLE001 - Clarabel can panic (a Rust panic is a BaseException)
+        return failed_solution(SDPStatus.FAILED, "clarabel", f"clarabel raised {type(exc).__name__}: {exc}",
+                               0, 1e3 * (time.perf_counter() - start))
     status_name = str(result.status).split(".")[-1]
     iterations = int(result.iterations)
     status = _STATUS.get(status_name, SDPStatus.FAILED)

@@ -66,11 +66,11 @@ from numba import njit
 from ..errors import SettingsError
 from .sdp import (
     RANK_TOLERANCE,
+    DualCertificate,
     SDPData,
     SDPSolution,
     SDPStatus,
     assemble_solution,
-    certify_dual,
     failed_solution,
 )
 
@@ -83,6 +83,8 @@ _CONVERGED, _MAX_ITER, _INFEASIBLE, _UNBOUNDED, _STALLED, _FAILED, _FAILED_SCHUR
 # constraints) than this: below it one solve of the whole SDP is cheaper than two of a part
 CG_MIN_ROWS = 24
 _CG_MAX_ROUNDS = 12
+_EPS = float(np.finfo(float).eps)
+_NO_DIRECTION = np.zeros(0)
 
 
 @lru_cache(maxsize=64)
@@ -297,39 +299,6 @@ def _gershgorin(d, e):
         lo = min(lo, d[i] - r)
         hi = max(hi, d[i] + r)
     return lo, hi
-
-
-@njit(cache=True)
-def _extreme_eigenvalues(d, e):
-    """``(lower end of a bracket of lambda_min, upper end of a bracket of lambda_max)`` of the
-    tridiagonal (d, e), each bracket bisected to a few ulps of the spectral radius."""
-    n = d.shape[0]
-    lo0, hi0 = _gershgorin(d, e)
-    scale = max(abs(lo0), abs(hi0))
-    pad = 1e-12 * scale + 1e-300
-    lo0 -= pad
-    hi0 += pad
-    tol = 4.0 * 2.220446049250313e-16 * scale + 1e-300
-    lo, hi = lo0, hi0
-    for _ in range(200):  # smallest: count_below(lo) == 0 < count_below(hi)
-        if hi - lo <= tol:
-            break
-        mid = 0.5 * (lo + hi)
-        if _count_below(d, e, mid) >= 1:
-            hi = mid
-        else:
-            lo = mid
-    smallest = lo
-    lo, hi = max(lo0, smallest), hi0
-    for _ in range(200):  # largest: count_below(lo) < n == count_below(hi)
-        if hi - lo <= tol:
-            break
-        mid = 0.5 * (lo + hi)
-        if _count_below(d, e, mid) >= n:
-            hi = mid
-        else:
-            lo = mid
-    return smallest, hi
 
 
 @njit(cache=True)
@@ -888,118 +857,200 @@ def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_sla
 
 # -- compiled post-processing: the certificate and the checks against the FULL data ----------
 @njit(cache=True)
-def _dual_slack_extremes(C, T, mu, S, eta, h, nu, rl, rr, zeta, lam):
-    """``(lambda_min lower end, ||Z||_F)`` of ``Z`` of :func:`.sdp.dual_slack` (scaled units)."""
+def _smallest_eigenvalue(d, e, lo, hi):
+    """Lower end of a bracket of ``lambda_min`` of the tridiagonal (d, e) inside ``[lo, hi]``
+    (``count_below(lo) == 0 < count_below(hi)``), bisected to a few ulps of the spectral radius."""
+    tol = 4.0 * _EPS * max(abs(lo), abs(hi)) + 1e-300
+    for _ in range(200):
+        if hi - lo <= tol:
+            break
+        mid = 0.5 * (lo + hi)
+        if _count_below(d, e, mid) >= 1:
+            hi = mid
+        else:
+            lo = mid
+    return lo
+
+
+@njit(cache=True)
+def _padded_gershgorin(d, e):
+    lo, hi = _gershgorin(d, e)
+    pad = 1e-12 * max(abs(lo), abs(hi)) + 1e-300
+    return lo - pad, hi + pad
+
+
+@njit(cache=True)
+def _certify(C, T, S, S_rhs, h, rl, rr, lam, mu, nu, eta, zeta, dir_nu, dir_lam, dir_min_eig,
+             mu_out, nu_out, eta_out, zeta_out):
+    """:func:`.sdp.certify_dual` compiled: the same projection, check and repair (see there).
+
+    ``Z`` is formed from the full data; ``lambda_min(Z) >= margin`` is decided by one Sturm count
+    at ``margin`` on the Householder tridiagonal form (backward stable like ``eigvalsh``), and
+    ``lambda_min`` is bisected only when a repair is needed.  ``dir_min_eig <= 0``: no repair.
+    Returns ``(certified, bound, lam, correction)``; the multipliers go to the ``*_out`` arrays.
+    """
     m = C.shape[0]
-    Z = C.copy()
-    for k in range(T.shape[0]):
-        c = mu[k]
-        if c != 0.0:
-            for p in range(m):
-                for q in range(m):
-                    Z[p, q] -= c * T[k, p, q]
-    for l in range(S.shape[0]):
-        c = eta[l]
-        if c != 0.0:
-            for p in range(m):
-                for q in range(m):
-                    Z[p, q] -= c * S[l, p, q]
-    for j in range(h.shape[0]):
-        c = nu[j]
-        if c != 0.0:
-            for p in range(m):
-                hp = c * h[j, p]
-                for q in range(m):
-                    Z[p, q] += hp * h[j, q]
-    for r in range(rl.shape[0]):
-        c = 0.5 * zeta[r]
-        if c != 0.0:
-            for p in range(m):
-                for q in range(m):
-                    Z[p, q] -= c * (rl[r, p] * rr[r, q] + rr[r, p] * rl[r, q])
-    Z[m - 1, m - 1] -= lam
-    norm = 0.0
-    for p in range(m):
-        for q in range(p):
-            a = 0.5 * (Z[p, q] + Z[q, p])
-            Z[p, q] = a
-            Z[q, p] = a
-    for p in range(m):
-        for q in range(m):
-            norm += Z[p, q] * Z[p, q]
+    K = T.shape[0]
+    finite = math.isfinite(lam)
+    for arr in (mu, nu, eta, zeta):
+        for i in range(arr.shape[0]):
+            if not math.isfinite(arr[i]):
+                finite = False
+    total = 0.0
+    for k in range(K):
+        mu_out[k] = mu[k] if mu[k] > 0.0 else 0.0
+        total += mu_out[k]
+    for j in range(nu.shape[0]):
+        nu_out[j] = nu[j] if nu[j] > 0.0 else 0.0
+    for l in range(eta.shape[0]):
+        eta_out[l] = eta[l] if eta[l] > 0.0 else 0.0
+    for r in range(zeta.shape[0]):
+        zeta_out[r] = zeta[r] if zeta[r] > 0.0 else 0.0
+    if not finite or (K > 0 and not (total > 0.0 and math.isfinite(total))):
+        return False, np.nan, lam, 0.0
+    if K > 0:
+        for k in range(K):
+            mu_out[k] /= total
+    Z = np.empty((m, m))
     d = np.empty(m)
     e = np.zeros(max(m - 1, 1))
-    _tridiagonalise(Z, d, e, np.empty(m), np.empty(m))
-    smallest, _ = _extreme_eigenvalues(d, e[:max(m - 1, 0)] if m > 1 else e[:0])
-    return smallest, math.sqrt(norm)
+    v = np.empty(m)
+    p = np.empty(m)
+    correction = 0.0
+    for _attempt in range(3):
+        Z[:, :] = C
+        for k in range(K):
+            c = mu_out[k]
+            if c != 0.0:
+                for a in range(m):
+                    for b in range(m):
+                        Z[a, b] -= c * T[k, a, b]
+        for l in range(S.shape[0]):
+            c = eta_out[l]
+            if c != 0.0:
+                for a in range(m):
+                    for b in range(m):
+                        Z[a, b] -= c * S[l, a, b]
+        for j in range(h.shape[0]):
+            c = nu_out[j]
+            if c != 0.0:
+                for a in range(m):
+                    ha = c * h[j, a]
+                    for b in range(m):
+                        Z[a, b] += ha * h[j, b]
+        for r in range(rl.shape[0]):
+            c = 0.5 * zeta_out[r]
+            if c != 0.0:
+                for a in range(m):
+                    for b in range(m):
+                        Z[a, b] -= c * (rl[r, a] * rr[r, b] + rr[r, a] * rl[r, b])
+        Z[m - 1, m - 1] -= lam
+        norm = 0.0
+        for a in range(m):
+            for b in range(a):
+                x = 0.5 * (Z[a, b] + Z[b, a])
+                Z[a, b] = x
+                Z[b, a] = x
+        for a in range(m):
+            for b in range(m):
+                norm += Z[a, b] * Z[a, b]
+        margin = 16.0 * m * _EPS * (1.0 + math.sqrt(norm))
+        _tridiagonalise(Z, d, e, v, p)
+        if _count_below(d, e, margin) == 0:
+            bound = lam
+            for j in range(nu_out.shape[0]):
+                bound -= nu_out[j]
+            for l in range(eta_out.shape[0]):
+                bound += eta_out[l] * S_rhs[l]
+            return True, bound, lam, correction
+        if not dir_min_eig > 0.0:
+            break
+        lo, hi = _padded_gershgorin(d, e)
+        z_min = _smallest_eigenvalue(d, e, lo, hi)
+        if not math.isfinite(z_min):
+            break
+        step = (2.0 * margin - z_min) / dir_min_eig
+        for j in range(nu_out.shape[0]):
+            nu_out[j] += step * dir_nu[j]
+        lam -= step * dir_lam
+        correction += step
+    return False, np.nan, lam, correction
+
+
+@njit(cache=True)
+def _row_values(T, S, U, t_values, s_values):
+    """``tr(T_k U)`` and ``tr(S_l U)`` of every full row."""
+    m = U.shape[0]
+    for k in range(T.shape[0]):
+        v = 0.0
+        for a in range(m):
+            for b in range(m):
+                v += T[k, a, b] * U[a, b]
+        t_values[k] = v
+    for l in range(S.shape[0]):
+        v = 0.0
+        for a in range(m):
+            for b in range(m):
+                v += S[l, a, b] * U[a, b]
+        s_values[l] = v
 
 
 @njit(cache=True)
 def _primal_check(C, T, S, S_rhs, h, rl, rr, U, rank_tol, t_values, s_values):
-    """Symmetrise ``U`` in place; return ``(tr(C U), residual, rank, lambda_min)`` and fill the
-    values ``tr(T_k U)`` and ``tr(S_l U)`` of every row (see :func:`.sdp.relaxation_residual`)."""
+    """Symmetrise ``U`` in place; return ``(tr(C U), residual, rank)`` and fill the values
+    ``tr(T_k U)``, ``tr(S_l U)`` of every row (the residual of :func:`.sdp.relaxation_residual`;
+    the rank of :func:`.sdp.numerical_rank`, by Sturm counts)."""
     m = U.shape[0]
-    for p in range(m):
-        for q in range(p):
-            a = 0.5 * (U[p, q] + U[q, p])
-            U[p, q] = a
-            U[q, p] = a
+    for a in range(m):
+        for b in range(a):
+            x = 0.5 * (U[a, b] + U[b, a])
+            U[a, b] = x
+            U[b, a] = x
     trCU = 0.0
-    for p in range(m):
-        for q in range(m):
-            trCU += C[p, q] * U[p, q]
-    for k in range(T.shape[0]):
-        v = 0.0
-        for p in range(m):
-            for q in range(m):
-                v += T[k, p, q] * U[p, q]
-        t_values[k] = v
+    for a in range(m):
+        for b in range(m):
+            trCU += C[a, b] * U[a, b]
+    _row_values(T, S, U, t_values, s_values)
     worst = abs(U[m - 1, m - 1] - 1.0)
     for l in range(S.shape[0]):
-        v = 0.0
-        for p in range(m):
-            for q in range(m):
-                v += S[l, p, q] * U[p, q]
-        s_values[l] = v
-        worst = max(worst, S_rhs[l] - v)
+        worst = max(worst, S_rhs[l] - s_values[l])
     for j in range(h.shape[0]):
         v = 0.0
-        for p in range(m):
+        for a in range(m):
             acc = 0.0
-            for q in range(m):
-                acc += U[p, q] * h[j, q]
-            v += h[j, p] * acc
+            for b in range(m):
+                acc += U[a, b] * h[j, b]
+            v += h[j, a] * acc
         worst = max(worst, v - 1.0)
     for r in range(rl.shape[0]):
         v = 0.0
-        for p in range(m):
+        for a in range(m):
             acc = 0.0
-            for q in range(m):
-                acc += U[p, q] * rr[r, q]
-            v += rl[r, p] * acc
+            for b in range(m):
+                acc += U[a, b] * rr[r, b]
+            v += rl[r, a] * acc
         worst = max(worst, -v)
     A = U.copy()
     d = np.empty(m)
     e = np.zeros(max(m - 1, 1))
     _tridiagonalise(A, d, e, np.empty(m), np.empty(m))
-    ee = e[:max(m - 1, 0)] if m > 1 else e[:0]
-    smallest, largest = _extreme_eigenvalues(d, ee)
-    worst = max(worst, -smallest, 0.0)
+    lo, hi = _padded_gershgorin(d, e)
+    if _count_below(d, e, 0.0) > 0:  # only a negative eigenvalue adds to the residual
+        worst = max(worst, -_smallest_eigenvalue(d, e, lo, 0.0))
+    # the largest eigenvalue to a relative 1e-9 is plenty for the rank threshold
+    top_lo, top_hi = lo, hi
+    for _ in range(200):
+        if top_hi - top_lo <= 1e-9 * abs(top_hi):
+            break
+        mid = 0.5 * (top_lo + top_hi)
+        if _count_below(d, e, mid) >= m:
+            top_hi = mid
+        else:
+            top_lo = mid
     rank = 0
-    if largest > 0.0:
-        rank = m - _count_below(d, ee, rank_tol * largest)
-    return trCU, worst, rank, smallest
-
-
-def _compiled_slack_min(data: SDPData):
-    """The ``slack_extremes`` hook of :func:`.sdp.certify_dual`, compiled."""
-    lay = layout(data)
-
-    def extremes(lam, mu, nu, eta, zeta):
-        return _dual_slack_extremes(lay.C, lay.T, mu, lay.S, eta, lay.h, nu, lay.rlt_left,
-                                    lay.rlt_right, zeta, float(lam))
-
-    return extremes
+    if top_hi > 0.0:
+        rank = m - _count_below(d, e, rank_tol * top_hi)
+    return trCU, max(worst, 0.0), rank
 
 
 # -- the driver ----------------------------------------------------------------------------------
@@ -1064,6 +1115,34 @@ def _initial_working_set(data: SDPData, size: int) -> tuple[np.ndarray, np.ndarr
     return t_index, s_index
 
 
+def _trace_scale(data: SDPData) -> float:
+    """Scale ``tau`` of the starting point ``U = tau I``: ``tr(U)`` about the size of the
+    feasible set's trace, estimated cheaply as ``1 + sum_i r_i^2`` with ``r_i = 1 / max_j |h_ji|``
+    (exact for a box; the iteration count hardly depends on it within a factor of ten)."""
+    if not data.J:
+        return 1.0
+    column_max = np.abs(data.h[:, :-1]).max(axis=0)
+    radius2 = np.where(column_max > 0.0, 1.0 / np.maximum(column_max, 1e-150) ** 2, 1.0)
+    return max(1.0, (1.0 + float(np.sum(np.minimum(radius2, 1e12)))) / data.size)
+
+
+def _certificate(data: SDPData, lay: FastLayout, lam: float, mu, nu, eta, zeta) -> DualCertificate:
+    """The compiled :func:`.sdp.certify_dual`; the trace direction is fetched only if a repair
+    is needed (it is memoised per ``h``, but computing it costs more than a solve's checks)."""
+    K, J, L, R = lay.K, lay.J, lay.L, lay.R
+    mu_out, nu_out, eta_out, zeta_out = np.empty(K), np.empty(J), np.empty(L), np.empty(R)
+    ok, bound, lam_out, correction = _certify(
+        lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left, lay.rlt_right, float(lam), mu, nu, eta,
+        zeta, _NO_DIRECTION, 0.0, 0.0, mu_out, nu_out, eta_out, zeta_out)
+    if not ok and data.trace_direction_min_eig > 0.0:
+        ok, bound, lam_out, correction = _certify(
+            lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left, lay.rlt_right, float(lam), mu, nu, eta,
+            zeta, data.trace_direction_nu, data.trace_direction_lambda, data.trace_direction_min_eig,
+            mu_out, nu_out, eta_out, zeta_out)
+    return DualCertificate(float(bound) if ok else None, float(lam_out), mu_out, nu_out, eta_out, zeta_out,
+                           float(correction))
+
+
 def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter: int = 60,
           constraint_generation: bool | None = None) -> SDPSolution:
     """Solve the relaxation (14) by the dense HKM predictor-corrector method (see module docstring).
@@ -1092,13 +1171,10 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
     _check_options(tol, feas_tol, max_iter, constraint_generation)
     start = time.perf_counter()
     lay = layout(data)
-    trace_scale = 1.0
-    if math.isfinite(data.trace_bound):
-        trace_scale = max(1.0, data.trace_bound / lay.m)
+    trace_scale = _trace_scale(data)
     K, L, J = lay.K, lay.L, lay.J
     use_cg = constraint_generation if constraint_generation is not None else lay.n_full > CG_MIN_ROWS
-    use_cg = bool(use_cg) and lay.n_full > 1 and math.isfinite(data.trace_bound)
-
+    use_cg = bool(use_cg) and lay.n_full > 1
     t_values = np.empty(K)
     s_values = np.empty(L)
     if use_cg:
@@ -1108,6 +1184,7 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
     total_iterations = 0
     rounds = 0
     gave_up = False
+    feas_margin = max(feas_tol, 1e-3 * tol)
     while True:
         rounds += 1
         F, F_rhs, F_s = lay.full_rows(t_index, s_index)
@@ -1116,23 +1193,20 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
         total_iterations += iterations
         if t_index is None:
             break
-        failed = status in (_UNBOUNDED, _FAILED, _FAILED_SCHUR) or not bool(
-            np.all(np.isfinite(U)) and np.all(np.isfinite(y)))
         if status == _INFEASIBLE:
             break  # a subproblem is a relaxation of the full SDP: that one is infeasible too
+        failed = status in (_UNBOUNDED, _FAILED, _FAILED_SCHUR) or not bool(
+            np.all(np.isfinite(U)) and np.all(np.isfinite(y)))
         if failed or rounds >= _CG_MAX_ROUNDS:
             t_index = s_index = None  # give up on the working set: one solve of the whole SDP
             gave_up = True
             continue
-        trCU, residual, rank, _ = _primal_check(lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left,
-                                                lay.rlt_right, U, RANK_TOLERANCE, t_values, s_values)
-        # rows the subproblem left out and its solution violates: s > tr(T_k U), tr(S_l U) < rhs
-        threshold = max(feas_tol, 1e-3 * tol) * (1.0 + abs(s))
-        t_viol = np.flatnonzero(t_values < s - threshold) if K else t_values[:0].astype(np.int64)
-        s_viol = (np.flatnonzero(s_values < lay.S_rhs - max(feas_tol, 1e-3 * tol) * (1.0 + lay.S_rhs))
-                  if L else s_values[:0].astype(np.int64))
-        t_new = np.setdiff1d(t_viol, t_index, assume_unique=True)
-        s_new = np.setdiff1d(s_viol, s_index, assume_unique=True)
+        _row_values(lay.T, lay.S, U, t_values, s_values)
+        # rows left out and violated by the solution: s > tr(T_k U) or tr(S_l U) < rhs_l
+        t_new = np.flatnonzero(t_values < s - feas_margin * (1.0 + abs(s))) if K else t_index[:0]
+        s_new = np.flatnonzero(s_values < lay.S_rhs - feas_margin * (1.0 + lay.S_rhs)) if L else s_index[:0]
+        t_new = np.setdiff1d(t_new, t_index, assume_unique=True)
+        s_new = np.setdiff1d(s_new, s_index, assume_unique=True)
         if t_new.size == 0 and s_new.size == 0:
             break
         # the most violated first, a bounded number per round (each adds a row to the Schur system)
@@ -1157,20 +1231,16 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
                                total_iterations, elapsed)
 
     # multipliers of the full problem: zero for the rows left out of the working set
-    kw = K if t_index is None else t_index.size
     nf = F.shape[0]
-    mu = np.zeros(K)
-    eta = np.zeros(L)
     if t_index is None:
-        mu[:] = y[:K]
-        eta[:] = y[K:nf]
+        mu, eta = y[:K], y[K:nf]
     else:
-        mu[t_index] = y[:kw]
-        eta[s_index] = y[kw:nf]
-    cert = certify_dual(data, y[nf], mu, y[nf + 1:nf + 1 + J], eta, y[nf + 1 + J:],
-                        slack_extremes=_compiled_slack_min(data))
-    trCU, residual, rank, _ = _primal_check(lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left,
-                                            lay.rlt_right, U, RANK_TOLERANCE, t_values, s_values)
+        mu, eta = np.zeros(K), np.zeros(L)
+        mu[t_index] = y[:t_index.size]
+        eta[s_index] = y[t_index.size:nf]
+    cert = _certificate(data, lay, y[nf], mu, y[nf + 1:nf + 1 + J], eta, y[nf + 1 + J:])
+    trCU, residual, rank = _primal_check(lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left,
+                                         lay.rlt_right, U, RANK_TOLERANCE, t_values, s_values)
     smallest_term = float(np.min(t_values)) if K else 0.0
     if status == _CONVERGED:
         sdp_status, message = SDPStatus.OPTIMAL, ""
@@ -1179,8 +1249,8 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
     else:
         sdp_status, message = SDPStatus.INACCURATE, "steps stalled before the tolerance"
     if use_cg:
-        note = (f"constraint generation: {rounds} rounds, {nf} of {K + L} rows" if not gave_up else
-                f"constraint generation: {rounds - 1} rounds, then the whole SDP")
+        note = (f"constraint generation: {rounds - 1} rounds, then the whole SDP" if gave_up else
+                f"constraint generation: {rounds} rounds, {nf} of {K + L} rows")
         message = f"{message}; {note}" if message else note
     # (U, s) feasible for every epigraph row: s at most the smallest term of the full data
     s_full = min(float(s), smallest_term) if K else 0.0
