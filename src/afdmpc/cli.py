@@ -118,8 +118,11 @@ def _cmd_campaign(args) -> int:
         steps=args.steps,
         dither=args.dither,
     )
-    run_campaign(spec, Path(args.out), workers=args.workers, scheduler=args.scheduler,
-                 progress=not args.quiet)
+    result = run_campaign(spec, Path(args.out), workers=args.workers, scheduler=args.scheduler,
+                          progress=not args.quiet)
+    if not args.quiet:
+        print(f"{result.executed} runs done, {result.skipped} already in {args.out}; "
+              f"summary: {Path(args.out) / 'summary.md'}")
     return 0
 
 
