@@ -83,8 +83,14 @@ _CONVERGED, _MAX_ITER, _INFEASIBLE, _UNBOUNDED, _STALLED, _FAILED, _FAILED_SCHUR
 # constraints) than this: below it one solve of the whole SDP is cheaper than two of a part
 CG_MIN_ROWS = 24
 _CG_MAX_ROUNDS = 12
+_CG_INITIAL = 0.25
+_CG_PER_ROUND = 0.25
 _EPS = float(np.finfo(float).eps)
 _NO_DIRECTION = np.zeros(0)
+# Reassociation lets LLVM vectorise the many short dot products (without it each is a chain of
+# dependent additions); NaN and infinity keep their IEEE meaning (no "nnan"/"ninf" flags), and
+# the error bounds of the Cholesky and Householder steps do not depend on the summation order.
+_REASSOCIATE = {"reassoc", "contract"}
 
 
 @lru_cache(maxsize=64)
@@ -172,7 +178,7 @@ def layout(data: SDPData) -> FastLayout:
 
 
 # -- small dense kernels ---------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _cholesky(A, out):
     """Lower Cholesky factor of A into out; returns False if A is not (numerically) PD."""
     n = A.shape[0]
@@ -194,7 +200,7 @@ def _cholesky(A, out):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _lower_inverse(Lf, out):
     """Inverse of a lower-triangular matrix."""
     n = Lf.shape[0]
@@ -209,7 +215,7 @@ def _lower_inverse(Lf, out):
             out[i, j] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _chol_solve(Lf, b, out):
     n = Lf.shape[0]
     for i in range(n):
@@ -224,9 +230,10 @@ def _chol_solve(Lf, b, out):
         out[i] = v / Lf[i, i]
 
 
-@njit(cache=True)
-def _tridiagonalise(A, d, e, v, p):
-    """Householder reduction of the symmetric A (overwritten) to tridiagonal (d, e); v, p work."""
+@njit(cache=True, fastmath=_REASSOCIATE)
+def _tridiagonalise(A, d, e, v, w):
+    """Householder reduction of the symmetric A to tridiagonal (d, e), from (and overwriting)
+    its lower triangle; v, w are work vectors."""
     n = A.shape[0]
     for k in range(n - 2):
         alpha = 0.0
@@ -239,29 +246,38 @@ def _tridiagonalise(A, d, e, v, p):
             continue
         if A[k + 1, k] > 0.0:
             alpha = -alpha
-        vv = 0.0
         for i in range(k + 1, n):
             v[i] = A[i, k]
         v[k + 1] -= alpha
+        vv = 0.0
         for i in range(k + 1, n):
             vv += v[i] * v[i]
         e[k] = alpha
         if vv == 0.0:
             continue
         beta = 2.0 / vv
-        vp = 0.0
+        # w = beta A v from the lower triangle, then w -= (beta v'w / 2) v
         for i in range(k + 1, n):
-            acc = 0.0
-            for j in range(k + 1, n):
+            w[i] = 0.0
+        for i in range(k + 1, n):
+            acc = A[i, i] * v[i]
+            vi = v[i]
+            for j in range(k + 1, i):
                 acc += A[i, j] * v[j]
-            p[i] = beta * acc
-            vp += v[i] * p[i]
-        half = 0.5 * beta * vp
+                w[j] += A[i, j] * vi
+            w[i] += acc
+        vw = 0.0
         for i in range(k + 1, n):
-            p[i] -= half * v[i]
+            w[i] *= beta
+            vw += v[i] * w[i]
+        half = 0.5 * beta * vw
         for i in range(k + 1, n):
-            for j in range(k + 1, n):
-                A[i, j] -= v[i] * p[j] + p[i] * v[j]
+            w[i] -= half * v[i]
+        for i in range(k + 1, n):
+            vi = v[i]
+            wi = w[i]
+            for j in range(k + 1, i + 1):
+                A[i, j] -= vi * w[j] + wi * v[j]
     if n >= 2:
         d[n - 2] = A[n - 2, n - 2]
         e[n - 2] = A[n - 1, n - 2]
@@ -301,7 +317,7 @@ def _gershgorin(d, e):
     return lo, hi
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _max_step_psd(Linv, dX, full, W, tmp, trial, factor, d, e, hv, hp):
     """Largest a with X + a dX >= 0 (X = L L', Linv = L^{-1}); inf if none bounds it.
 
@@ -349,6 +365,30 @@ def _max_step_psd(Linv, dX, full, W, tmp, trial, factor, d, e, hv, hp):
     return -1.0 / lo
 
 
+@njit(cache=True, fastmath=_REASSOCIATE)
+def _max_step_coarse(X, dX, full, trial, factor, tests):
+    """A lower estimate of the largest a <= full with X + a dX > 0, by Cholesky tests: bisection
+    of [0, full] (``tests`` halvings), then halving until a positive definite point is found.
+    For the predictor, whose step lengths only set the centring parameter."""
+    n = X.shape[0]
+    lo = 0.0
+    hi = full
+    for it in range(tests + 60):
+        a = hi if it == 0 else (0.5 * (lo + hi) if it <= tests or lo > 0.0 else 0.5 * hi)
+        for i in range(n):
+            for j in range(n):
+                trial[i, j] = X[i, j] + a * dX[i, j]
+        if _cholesky(trial, factor):
+            if it == 0:
+                return full
+            lo = a
+            if it >= tests:
+                break
+        else:
+            hi = a
+    return lo
+
+
 @njit(cache=True)
 def _max_step_vec(x, dx, mask):
     best = np.inf
@@ -360,7 +400,7 @@ def _max_step_vec(x, dx, mask):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _low_values(G, nf, term_ptr, term_a, term_b, term_c, out):
     """out[nf + r] = sum_t c_t sym(G)[a_t, b_t] for the low-rank rows, G = V X V'."""
     for r in range(term_ptr.shape[0] - 1):
@@ -372,7 +412,7 @@ def _low_values(G, nf, term_ptr, term_a, term_b, term_c, out):
         out[nf + r] = v
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _apply_A(X, Fflat, V, term_ptr, term_a, term_b, term_c, XVt, VXV, out):
     """out_i = <A_i, sym(X)> for the full rows (``Fflat`` (nf, m*m)) then the low-rank rows."""
     m = X.shape[0]
@@ -384,7 +424,7 @@ def _apply_A(X, Fflat, V, term_ptr, term_a, term_b, term_c, XVt, VXV, out):
     _low_values(VXV, nf, term_ptr, term_a, term_b, term_c, out)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _apply_At(yv, Fflat, V, term_ptr, term_a, term_b, term_c, Ysm, YV, VtYV, out):
     """out = sum_i y_i A_i (symmetric)."""
     m = out.shape[0]
@@ -410,7 +450,7 @@ def _apply_At(yv, Fflat, V, term_ptr, term_a, term_b, term_c, Ysm, YV, VtYV, out
             out[p, q] += VtYV[p, q]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _schur(Li_Z, L_U, Fv, Fflat, Pu, Qz, Pz, WU, term_ptr, term_a, term_b, term_c,
            B, Bh, Gh, Gflat, Mff, FQ, M):
     """M_ij = tr(A_i Z^{-1} A_j U) with Z^{-1} = Li_Z' Li_Z and U = L_U L_U'.
@@ -473,7 +513,7 @@ def _schur(Li_Z, L_U, Fv, Fflat, Pu, Qz, Pz, WU, term_ptr, term_a, term_b, term_
             M[nf + q, nf + r] = v
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _solve_bordered(LM, fs, x2, fx2, use_s, M, rhs, rs, dy, x1, res):
     """Solve [M f; f' 0][dy; ds] = [rhs; rs] from the Cholesky factor LM of M (one refinement)."""
     ny = rhs.shape[0]
@@ -501,7 +541,7 @@ def _solve_bordered(LM, fs, x2, fx2, use_s, M, rhs, rs, dy, x1, res):
     return ds
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _sym_step(Zi, AtD, U, base, tmp, T1, out, accumulate):
     """out = sym(base + Zi AtD U), or out += sym(Zi AtD U) when ``accumulate``."""
     m = U.shape[0]
@@ -517,9 +557,9 @@ def _sym_step(Zi, AtD, U, base, tmp, T1, out, accumulate):
                 out[p, q] = 0.5 * (base[p, q] + base[q, p] + T1[p, q] + T1[q, p])
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s,
-         gap_tol, feas_tol, max_iter, trace_scale):
+         gap_tol, feas_tol, max_iter, trace_scale, coarse_tests=4):
     """Infeasible-start HKM predictor-corrector; returns the best iterate seen (see module doc)."""
     m = C.shape[0]
     nf = F.shape[0]
@@ -811,10 +851,16 @@ def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_sla
                         if slack[i] > 0.0:
                             dw[i] -= w[i] * ddy[i] / y[i]
                     ds += dds
-            ap = min(_max_step_psd(Li_U, dU, full_step, sw_W, sw_tmp, sw_trial, sw_factor, sw_d, sw_e,
-                                   sw_v, sw_p), _max_step_vec(w, dw, slack))
-            ad = min(_max_step_psd(Li_Z, dZ, full_step, sw_W, sw_tmp, sw_trial, sw_factor, sw_d, sw_e,
-                                   sw_v, sw_p), _max_step_vec(y, dy, slack))
+            if phase == 0 and coarse_tests > 0:
+                ap = min(_max_step_coarse(U, dU, full_step, sw_trial, sw_factor, coarse_tests),
+                         _max_step_vec(w, dw, slack))
+                ad = min(_max_step_coarse(Z, dZ, full_step, sw_trial, sw_factor, coarse_tests),
+                         _max_step_vec(y, dy, slack))
+            else:
+                ap = min(_max_step_psd(Li_U, dU, full_step, sw_W, sw_tmp, sw_trial, sw_factor, sw_d, sw_e,
+                                       sw_v, sw_p), _max_step_vec(w, dw, slack))
+                ad = min(_max_step_psd(Li_Z, dZ, full_step, sw_W, sw_tmp, sw_trial, sw_factor, sw_d, sw_e,
+                                       sw_v, sw_p), _max_step_vec(y, dy, slack))
             if phase == 0:
                 apa = min(1.0, ap)
                 ada = min(1.0, ad)
@@ -879,7 +925,7 @@ def _padded_gershgorin(d, e):
     return lo - pad, hi + pad
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _certify(C, T, S, S_rhs, h, rl, rr, lam, mu, nu, eta, zeta, dir_nu, dir_lam, dir_min_eig,
              mu_out, nu_out, eta_out, zeta_out):
     """:func:`.sdp.certify_dual` compiled: the same projection, check and repair (see there).
@@ -977,7 +1023,7 @@ def _certify(C, T, S, S_rhs, h, rl, rr, lam, mu, nu, eta, zeta, dir_nu, dir_lam,
     return False, np.nan, lam, correction
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _row_values(T, S, U, t_values, s_values):
     """``tr(T_k U)`` and ``tr(S_l U)`` of every full row."""
     m = U.shape[0]
@@ -995,7 +1041,7 @@ def _row_values(T, S, U, t_values, s_values):
         s_values[l] = v
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOCIATE)
 def _primal_check(C, T, S, S_rhs, h, rl, rr, U, rank_tol, t_values, s_values):
     """Symmetrise ``U`` in place; return ``(tr(C U), residual, rank)`` and fill the values
     ``tr(T_k U)``, ``tr(S_l U)`` of every row (the residual of :func:`.sdp.relaxation_residual`;
@@ -1178,7 +1224,7 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
     t_values = np.empty(K)
     s_values = np.empty(L)
     if use_cg:
-        t_index, s_index = _initial_working_set(data, max(4, lay.m // 2))
+        t_index, s_index = _initial_working_set(data, max(4, int(_CG_INITIAL * lay.m)))
     else:
         t_index = s_index = None
     total_iterations = 0
@@ -1210,7 +1256,7 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
         if t_new.size == 0 and s_new.size == 0:
             break
         # the most violated first, a bounded number per round (each adds a row to the Schur system)
-        per_round = max(4, lay.m // 4)
+        per_round = max(4, int(_CG_PER_ROUND * lay.m))
         if t_new.size > per_round:
             t_new = t_new[np.argsort(t_values[t_new])[:per_round]]
         if s_new.size > per_round:
