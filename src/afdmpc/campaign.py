@@ -1193,12 +1193,21 @@ def reproduce_campaign(out_dir: str | os.PathLike, runs: int | None = None, prog
     """The small campaign of ``afdmpc reproduce``: ``pitch-fault`` under noise, three controllers.
 
     Noise levels :data:`REPRODUCE_NOISE`, controllers plain, dithered (amplitude tuned) and
-    discriminating, ``runs`` per noise level (default :data:`REPRODUCE_RUNS`), seed 0, on a local
+    discriminating at rho_J = gamma_bar_1^2, a quarter and four times that, ``runs`` per noise level (default :data:`REPRODUCE_RUNS`), seed 0, on a local
     cluster of 2 workers.  Returns ``{"rows": summary rows, "paired": paired rows, "markdown":
     the summary table, "dither": amplitudes, "throughput": ..., "out_dir": ...}``.
     """
+    from .discrimination import Discriminator
+    from .scenario import load_scenario
+
+    # the trade-off curve over rho_J: the paper's gamma_bar_1^2 first (the dither is tuned to it),
+    # then a quarter and four times that
+    sc = load_scenario("pitch-fault")
+    s = sc.controller
+    paper = float(Discriminator(sc.bank.models, s.window, s.horizon, s.rho_x).default_rho_j)
     spec = CampaignSpec(scenario="pitch-fault", runs=REPRODUCE_RUNS if runs is None else runs,
-                        noise=REPRODUCE_NOISE, controllers=REPRODUCE_CONTROLLERS, seed=0)
+                        noise=REPRODUCE_NOISE, controllers=REPRODUCE_CONTROLLERS, seed=0,
+                        rho_j=(paper, paper / 4.0, paper * 4.0))
     result = run_campaign(spec, out_dir, progress=progress)
     return {
         "out_dir": str(result.out_dir),
