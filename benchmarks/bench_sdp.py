@@ -1,9 +1,13 @@
 """Micro-benchmark of the relaxation (14): the fast dense solver vs Clarabel (direct and via CVXPY).
 
-Run ``python benchmarks/bench_sdp.py [--instances 200] [--large 20] [--no-cvxpy] [--tighten]``.
-Prints, per problem size and solver, the median and 99th percentile of the solve time (wall
-clock, ms; the first call of each solver is excluded so that numba's compilation is not counted),
-the statuses, and the largest relative disagreement of the optimal value with Clarabel-direct.
+Run ``python benchmarks/bench_sdp.py [--instances 200] [--large 20] [--no-cvxpy] [--tighten]
+[--profile]``.  Prints, per problem size and solver, the median and 99th percentile of the time
+of ``relax`` + ``solve_sdp`` (wall clock, ms; the first call of each solver is excluded so that
+numba's compilation is not counted), the median iteration count, the statuses, and the largest
+relative disagreement of the optimal value with Clarabel-direct.  ``fast`` is the default
+(constraint generation automatic: on for the larger sizes), ``fast-whole`` the same solver on
+the whole SDP.  ``--profile`` prints where the time of one example-size solve goes (relax, the
+compiled interior-point kernel, the compiled certificate and checks, Python around them).
 BLAS threads are set to one unless the environment says otherwise.  ``--tighten`` adds the
 study of the RLT rows: how often the relaxation is rank one with and without them, and what they
 cost.
@@ -95,23 +99,34 @@ def cvxpy_solve(data):
     return problem.status, data.objective_scale * problem.value
 
 
-def run_size(label, datas, use_cvxpy):
+SOLVERS = {
+    "clarabel": ("clarabel", {}),
+    "fast": ("fast", {}),
+    "fast-whole": ("fast", {"constraint_generation": False}),
+}
+
+
+def run_size(label, problems, use_cvxpy, whole):
     rows = []
     reference = []
-    for solver in ("clarabel", "fast"):
-        solve_sdp(datas[0], solver)  # warm-up (compilation, imports)
-        times, values, statuses = [], [], {}
-        for data in datas:
+    names = ["clarabel", "fast"] + (["fast-whole"] if whole else [])
+    for name in names:
+        solver, options = SOLVERS[name]
+        solve_sdp(relax(problems[0]), solver, **options)  # warm-up (compilation, imports)
+        times, values, statuses, iterations = [], [], {}, []
+        for problem in problems:
             start = time.perf_counter()
-            sol = solve_sdp(data, solver)
+            sol = solve_sdp(relax(problem), solver, **options)
             times.append(1e3 * (time.perf_counter() - start))
             values.append(sol.primal_objective)
+            iterations.append(sol.iterations)
             statuses[sol.status.value] = statuses.get(sol.status.value, 0) + 1
-        if solver == "clarabel":
+        if name == "clarabel":
             reference = np.array(values)
         disagreement = np.max(np.abs(np.array(values) - reference) / np.maximum(1.0, np.abs(reference)))
-        rows.append((label, solver, times, statuses, disagreement))
+        rows.append((label, name, times, statuses, disagreement, float(np.median(iterations))))
     if use_cvxpy:
+        datas = [relax(p) for p in problems]
         cvxpy_solve(datas[0])
         times, values, statuses = [], [], {}
         for data in datas:
@@ -121,16 +136,64 @@ def run_size(label, datas, use_cvxpy):
             values.append(value)
             statuses[status] = statuses.get(status, 0) + 1
         disagreement = np.max(np.abs(np.array(values) - reference) / np.maximum(1.0, np.abs(reference)))
-        rows.append((label, "cvxpy+clarabel", times, statuses, disagreement))
+        rows.append((label, "cvxpy+clarabel", times, statuses, disagreement, float("nan")))
     return rows
 
 
 def print_table(rows):
-    print(f"{'instances':<28} {'solver':<16} {'median ms':>10} {'p99 ms':>10} {'max rel diff':>13}  statuses")
-    for label, solver, times, statuses, disagreement in rows:
+    print(f"{'instances':<28} {'solver':<16} {'median ms':>10} {'p99 ms':>10} {'iters':>6} "
+          f"{'max rel diff':>13}  statuses")
+    for label, solver, times, statuses, disagreement, iterations in rows:
         status_text = ", ".join(f"{k}: {v}" for k, v in sorted(statuses.items()))
         print(f"{label:<28} {solver:<16} {np.median(times):>10.3f} {np.percentile(times, 99):>10.3f} "
-              f"{disagreement:>13.1e}  {status_text}")
+              f"{iterations:>6.1f} {disagreement:>13.1e}  {status_text}")
+
+
+def profile(rng, count):
+    """Median time of each part of ``relax`` + ``solve_sdp(..., "fast")`` at the example size."""
+    from afdmpc.solvers import sdp_fast
+
+    problems = [example_problem(rng) for _ in range(count)]
+    solve_sdp(relax(problems[0]))
+    parts = {name: [] for name in ("relax", "layout + setup", "kernel (IPM)", "certificate",
+                                   "primal checks", "solution object", "solve_sdp total")}
+    iterations = []
+    clock = time.perf_counter
+    for problem in problems:
+        t0 = clock()
+        data = relax(problem)
+        t1 = clock()
+        lay = sdp_fast.layout(data)
+        F, F_rhs, F_s = lay.full_rows()
+        scale = sdp_fast._trace_scale(data)
+        t2 = clock()
+        status, its, _, U, y, s, _ = sdp_fast._run_kernel(data, lay, F, F_rhs, F_s, 1e-9, 1e-8, 60, scale)
+        t3 = clock()
+        nf, J = F.shape[0], lay.J
+        cert = sdp_fast._certificate(data, lay, y[nf], y[:lay.K], y[nf + 1:nf + 1 + J], y[lay.K:nf],
+                                     y[nf + 1 + J:])
+        t4 = clock()
+        t_values, s_values = np.empty(lay.K), np.empty(lay.L)
+        trCU, residual, rank = sdp_fast._primal_check(lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left,
+                                                      lay.rlt_right, U, 1e-6, t_values, s_values)
+        t5 = clock()
+        sdp_fast.assemble_solution(data, U, s, cert, sdp_fast.SDPStatus.OPTIMAL, its, 0.0, "fast", "",
+                                   residual=residual, rank=rank, primal_objective=trCU - t_values.min())
+        t6 = clock()
+        solve_sdp(relax(problem))
+        t7 = clock()
+        for name, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6),
+                            strict=True):
+            parts[name].append(1e3 * dt)
+        iterations.append(its)
+    print()
+    print(f"Where the time of relax + solve_sdp goes ({count} example instances, n = 10, K = 10, "
+          f"J = 10; medians):")
+    for name, times in parts.items():
+        print(f"  {name:<18} {np.median(times):8.4f} ms")
+    kernel = np.array(parts["kernel (IPM)"]) / np.array(iterations)
+    print(f"  iterations: median {np.median(iterations):.1f}, max {max(iterations)}; "
+          f"kernel per iteration {1e3 * np.median(kernel):.1f} us")
 
 
 def tighten_study(rng, count):
@@ -159,21 +222,25 @@ def main(argv=None) -> None:
     parser.add_argument("--large", type=int, default=20, help="instances of each larger size")
     parser.add_argument("--no-cvxpy", action="store_true", help="skip the CVXPY rows")
     parser.add_argument("--tighten", action="store_true", help="also study the RLT rows")
+    parser.add_argument("--profile", action="store_true", help="where an example-size solve spends its time")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     sizes = [
-        ("example n=10 K=10", dict(window=10, horizon=10, n_models=2), args.instances),
-        ("n=20 K=120 (4 models)", dict(window=20, horizon=20, n_models=4), args.large),
-        ("n=40 K=40", dict(window=40, horizon=40, n_models=2), args.large),
+        ("example n=10 K=10", dict(window=10, horizon=10, n_models=2), args.instances, False),
+        ("n=10 K=60 (4 models)", dict(window=10, horizon=10, n_models=4), args.large, True),
+        ("n=20 K=120 (4 models)", dict(window=20, horizon=20, n_models=4), args.large, True),
+        ("n=40 K=40", dict(window=40, horizon=40, n_models=2), args.large, False),
     ]
     rows = []
-    for label, kwargs, count in sizes:
+    for label, kwargs, count, whole in sizes:
         if count <= 0:
             continue
-        datas = [relax(example_problem(rng, **kwargs)) for _ in range(count)]
-        rows += run_size(label, datas, not args.no_cvxpy)
+        problems = [example_problem(rng, **kwargs) for _ in range(count)]
+        rows += run_size(label, problems, not args.no_cvxpy, whole)
     print_table(rows)
+    if args.profile:
+        profile(rng, args.instances)
     if args.tighten:
         tighten_study(rng, args.instances)
 

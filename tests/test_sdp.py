@@ -12,13 +12,16 @@ from hypothesis import strategies as st
 from scipy.signal import cont2discrete
 
 from afdmpc.errors import ProblemError, SettingsError, SolverUnavailableError
+from afdmpc.solvers import sdp_fast
 from afdmpc.solvers.problem import DiscriminationProblem
 from afdmpc.solvers.sdp import (
     SDPSolution,
     SDPStatus,
+    _trace_direction,
     available_solvers,
     certify_dual,
     dual_slack,
+    numerical_rank,
     relax,
     relaxation_residual,
     solve_sdp,
@@ -72,23 +75,29 @@ def _lifted(Ad, Bd, Cd, Dd, L):
     return F, G
 
 
-def example_problem(rng, window=10, horizon=10):
-    """The paper's example (Section 5) at a random step: terms ||Gamma (Psi_i u + psi_i)||^2."""
-    normal, fault = _actuator(0.6, 11.11), _actuator(0.45, 5.73)
-    F_f, G_f = _lifted(*normal, horizon)
-    Gamma = _lifted(*normal, window)[1] - _lifted(*fault, window)[1]
-    GG = Gamma.T @ Gamma
+ACTUATORS = [(0.6, 11.11), (0.45, 5.73), (0.54, 10.0), (0.5, 6.3)]  # normal, fault, two others
+
+
+def example_problem(rng, window=10, horizon=10, n_models=2):
+    """The paper's example (Section 5) at a random step: terms ||Gamma_m (Psi_i u + psi_i)||^2
+    for every pair m of ``n_models`` actuators and every future window i (K = M * window)."""
+    models = [_actuator(*zo) for zo in ACTUATORS[:n_models]]
+    F_f, G_f = _lifted(*models[0], horizon)
+    G_b = [_lifted(*mdl, window)[1] for mdl in models]
     past = rng.uniform(-2.0, 2.0, window)  # u(t - T_b) .. u(t - 1)
     terms = []
-    for i in range(1, window + 1):  # u_{D,i} = [u(t-i+1) .. u(t-1), u(t) .. u(t+T_b-i)]
-        Psi = np.zeros((window, horizon))
-        psi = np.zeros(window)
-        n_past = i - 1
-        if n_past:
-            psi[:n_past] = past[window - n_past:]
-        for row in range(n_past, window):
-            Psi[row, row - n_past] = 1.0
-        terms.append((Psi.T @ GG @ Psi, Psi.T @ GG @ psi, psi @ GG @ psi))
+    for a in range(n_models):
+        for b in range(a + 1, n_models):
+            GG = (G_b[a] - G_b[b]).T @ (G_b[a] - G_b[b])
+            for i in range(1, window + 1):  # u_{D,i} = [u(t-i+1) .. u(t-1), u(t) .. u(t+T_b-i)]
+                Psi = np.zeros((window, horizon))
+                psi = np.zeros(window)
+                n_past = i - 1
+                if n_past:
+                    psi[:n_past] = past[window - n_past:]
+                for row in range(n_past, window):
+                    Psi[row, row - n_past] = 1.0
+                terms.append((Psi.T @ GG @ Psi, Psi.T @ GG @ psi, psi @ GG @ psi))
     x = rng.normal(0.0, 0.1, 2)
     return DiscriminationProblem(G_f.T @ G_f, G_f.T @ (F_f @ x - 1.0), terms,
                                  Q_c=np.eye(horizon) / 2.0, q_c=np.zeros(horizon))
@@ -251,6 +260,14 @@ def test_solvers_agree_with_each_other_and_cvxpy(case):
         assert fast.s == pytest.approx(values.min(), rel=1e-6, abs=1e-6)
         assert fast.mu.sum() == pytest.approx(1.0)
     assert np.all(fast.nu >= 0) and np.all(fast.mu >= 0) and np.all(fast.eta >= 0)
+    # constraint generation gives the same SDP: value, bound, and a certificate on the full data
+    if data.K + data.L > 1:
+        generated = solve_sdp(data, "fast", constraint_generation=True)
+        assert "constraint generation" in generated.message
+        check_solution(data, problem, generated, rng)
+        assert relative(generated.primal_objective, direct.primal_objective) < REL_TOL
+        assert relative(generated.lower_bound, direct.lower_bound) < REL_TOL
+        assert generated.mu.shape == (data.K,) and generated.eta.shape == (data.L,)
 
 
 def test_tightening_never_lowers_the_bound():
@@ -267,6 +284,11 @@ def test_tightening_never_lowers_the_bound():
         assert relaxation_residual(relax(problem, tighten=True), tight.U) < 1e-7
         assert tight.primal_objective >= plain.primal_objective - 1e-7 * (1 + abs(plain.primal_objective))
         assert np.all(tight.lower_bound <= problem.objective(feasible_points(problem, rng)) + 1e-8)
+        # with the RLT rows and a working set of the terms: the same bound
+        generated = solve_sdp(relax(problem, tighten=True), "fast", constraint_generation=True)
+        assert generated.lower_bound is not None
+        assert relative(generated.primal_objective, tight.primal_objective) < REL_TOL
+        assert relative(generated.lower_bound, tight.lower_bound) < REL_TOL
 
 
 # -- rank one ---------------------------------------------------------------------------------------
@@ -342,6 +364,10 @@ def test_example_instances_agree_and_bound_the_objective():
         assert direct.status is SDPStatus.OPTIMAL
         assert relative(fast.primal_objective, direct.primal_objective) < REL_TOL
         assert fast.rank == direct.rank
+        generated = solve_sdp(data, "fast", constraint_generation=True)
+        check_solution(data, problem, generated, rng)
+        assert relative(generated.primal_objective, direct.primal_objective) < REL_TOL
+        assert relative(generated.lower_bound, direct.lower_bound) < REL_TOL
 
 
 # -- the certificate ---------------------------------------------------------------------------------
@@ -371,3 +397,194 @@ def test_certificate_without_trace_bound_refuses():
     data = relax(problem)
     cert = certify_dual(data, 10.0, np.ones(1), np.zeros(0), np.zeros(0), np.zeros(0))
     assert cert.lower_bound is None
+
+
+# -- constraint generation ---------------------------------------------------------------------------
+def _objective_bound_checks(problem, sol, rng):
+    scale = 1.0 + abs(sol.primal_objective)
+    assert sol.lower_bound is not None
+    assert sol.lower_bound <= sol.primal_objective + 1e-8 * scale
+    points = feasible_points(problem, rng, 200)
+    assert np.all(sol.lower_bound <= problem.objective(points) + 1e-9 * scale)
+
+
+@pytest.mark.parametrize("seed, n_models, window", [(50, 4, 20), (51, 4, 20), (52, 3, 10), (53, 4, 10)])
+def test_many_terms_constraint_generation_is_exact(seed, n_models, window):
+    """N = 3, 4 banks (K = M * T_b up to 120 terms): the working-set solve is the full SDP."""
+    rng = np.random.default_rng(seed)
+    problem = example_problem(rng, window, window, n_models)
+    data = relax(problem)
+    assert data.K > sdp_fast.CG_MIN_ROWS
+    generated = solve_sdp(data, "fast")  # on by default at this size
+    whole = solve_sdp(data, "fast", constraint_generation=False)
+    direct = solve_sdp(data, "clarabel")
+    assert "constraint generation" in generated.message
+    assert "constraint generation" not in whole.message
+    assert direct.status is SDPStatus.OPTIMAL
+    for sol in (generated, whole):
+        assert sol.status in (SDPStatus.OPTIMAL, SDPStatus.INACCURATE), sol.message
+        assert relative(sol.primal_objective, direct.primal_objective) < REL_TOL
+        assert relative(sol.lower_bound, direct.lower_bound) < REL_TOL
+        assert relaxation_residual(data, sol.U) <= 1e-7
+        _objective_bound_checks(problem, sol, rng)
+    # the multipliers are those of the full problem: dual feasible with the full data
+    sc = data.objective_scale
+    Z = dual_slack(data, generated.lam / sc, generated.mu, generated.nu / sc, generated.eta, generated.zeta)
+    margin = 1e-12 * (1.0 + np.linalg.norm(Z))
+    assert np.linalg.eigvalsh(Z)[0] >= -margin
+    assert generated.mu.shape == (data.K,) and generated.mu.sum() == pytest.approx(1.0)
+    assert np.count_nonzero(generated.mu) < data.K  # rows left out carry mu = 0
+    values = np.einsum("kij,ij->k", data.T, generated.U) * sc
+    assert generated.s <= values.min() + 1e-12 * (1.0 + abs(values.min()))
+    assert generated.s == pytest.approx(values.min(), rel=1e-6, abs=1e-6)
+
+
+@pytest.mark.filterwarnings("ignore:Solution may be inaccurate")
+def test_constraint_generation_on_separation_rows():
+    """Hard constraints (11)/(12) give many full separation rows: generated like the terms."""
+    rng = np.random.default_rng(60)
+    n = 6
+    separation = []
+    for _ in range(30):
+        direction = rng.normal(size=n)
+        direction /= np.linalg.norm(direction)
+        # (d'u)^2 + 2 p'u + c >= 1: a slab, reachable inside the box |u| <= 1
+        separation.append((np.outer(direction, direction), 0.2 * rng.normal(size=n), rng.uniform(0.2, 0.8)))
+    A = rng.normal(size=(n, n))
+    problem = DiscriminationProblem(A @ A.T / n, rng.normal(size=n), [], np.eye(n), np.zeros(n), separation)
+    data = relax(problem)
+    generated = solve_sdp(data, "fast")
+    whole = solve_sdp(data, "fast", constraint_generation=False)
+    # Clarabel stops a little short here (AlmostSolved, both directly and through CVXPY), so
+    # its values are compared at REL_TOL, the two fast solves (the same SDP) tightly
+    direct = solve_sdp(data, "clarabel")
+    status, reference = cvxpy_value(data)
+    assert "constraint generation" in generated.message
+    assert status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+    assert direct.status in (SDPStatus.OPTIMAL, SDPStatus.INACCURATE)
+    assert generated.status is SDPStatus.OPTIMAL and whole.status is SDPStatus.OPTIMAL
+    assert relative(generated.primal_objective, whole.primal_objective) < 1e-8
+    assert relative(generated.lower_bound, whole.lower_bound) < 1e-8
+    assert relative(generated.primal_objective, reference) < REL_TOL
+    assert relative(generated.primal_objective, direct.primal_objective) < REL_TOL
+    assert relative(generated.lower_bound, direct.lower_bound) < REL_TOL
+    assert generated.lower_bound <= direct.primal_objective + 1e-8 * (1 + abs(direct.primal_objective))
+    _objective_bound_checks(problem, generated, rng)
+    assert relaxation_residual(data, generated.U) <= 1e-7
+    assert generated.eta.shape == (data.L,) and np.count_nonzero(generated.eta) < data.L
+
+
+def test_constraint_generation_detects_infeasibility():
+    """Only one of many separation rows is unreachable: the working set must come to hold it."""
+    n = 3
+    reachable = [(np.diag(np.roll([1.0, 0.0, 0.0], k)), np.zeros(n), 0.5) for k in range(3)] * 4
+    unreachable = [(0.01 * np.eye(n), np.zeros(n), 0.0)]
+    problem = DiscriminationProblem(np.eye(n), np.ones(n), [(np.eye(n), np.zeros(n), 0.0)],
+                                    np.eye(n), np.zeros(n), reachable + unreachable)
+    sol = solve_sdp(relax(problem), "fast", constraint_generation=True)
+    assert sol.status is SDPStatus.INFEASIBLE
+    assert sol.U is None and sol.lower_bound is None
+
+
+def test_constraint_generation_falls_back_to_the_whole_sdp(monkeypatch):
+    rng = np.random.default_rng(61)
+    problem = example_problem(rng, 10, 10, 4)
+    data = relax(problem)
+    monkeypatch.setattr(sdp_fast, "_CG_MAX_ROUNDS", 1)
+    sol = solve_sdp(data, "fast", constraint_generation=True)
+    direct = solve_sdp(data, "clarabel")
+    if "then the whole SDP" not in sol.message:  # the first working set happened to suffice
+        assert "1 rounds" in sol.message
+    assert relative(sol.primal_objective, direct.primal_objective) < REL_TOL
+    _objective_bound_checks(problem, sol, rng)
+
+
+def test_constraint_generation_option_is_checked():
+    data = relax(random_problem(np.random.default_rng(62), 3, 2))
+    with pytest.raises(SettingsError, match="^constraint_generation"):
+        solve_sdp(data, "fast", constraint_generation="yes")
+
+
+# -- the compiled post-processing against its numpy reference ----------------------------------------
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), noise=st.floats(1e-9, 1e-1), L=st.integers(0, 2), tighten=st.booleans())
+def test_compiled_certificate_matches_certify_dual(seed, noise, L, tighten):
+    rng = np.random.default_rng(seed)
+    problem = random_problem(rng, 4, 3, extra_rows=1, L=L)
+    data = relax(problem, tighten=tighten)
+    sol = solve_sdp(data, "clarabel", tol=1e-8)
+    if sol.lower_bound is None:
+        return
+    sc = data.objective_scale
+    lam = sol.lam / sc + noise * rng.normal()
+    mu = sol.mu + noise * rng.normal(size=data.K)
+    nu = sol.nu / sc + noise * rng.normal(size=data.J)
+    eta = (sol.eta * data.S_scale / sc if data.L else np.zeros(0)) + noise * rng.normal(size=data.L)
+    zeta = sol.zeta / sc + noise * rng.normal(size=data.R)
+    reference = certify_dual(data, lam, mu, nu, eta, zeta)
+    compiled = sdp_fast._certificate(data, sdp_fast.layout(data), lam, mu, nu, eta, zeta)
+    assert (reference.lower_bound is None) == (compiled.lower_bound is None)
+    if compiled.lower_bound is None:
+        return
+    # the compiled certificate is genuinely dual feasible and bounds the SDP optimum
+    Z = dual_slack(data, compiled.lam, compiled.mu, compiled.nu, compiled.eta, compiled.zeta)
+    assert np.linalg.eigvalsh(Z)[0] >= 0.0
+    assert np.all(compiled.mu >= 0) and compiled.mu.sum() == pytest.approx(1.0)
+    assert sc * compiled.lower_bound <= sol.primal_objective + 1e-8 * (1 + abs(sol.primal_objective))
+    # and equals the reference up to the repair, whose size differs with the eigenvalue method
+    assert compiled.lower_bound == pytest.approx(reference.lower_bound, rel=1e-9, abs=1e-9)
+
+
+def test_compiled_certificate_refuses_non_finite_multipliers():
+    data = relax(random_problem(np.random.default_rng(63), 3, 2))
+    lay = sdp_fast.layout(data)
+    for bad in (np.array([np.nan, 1.0]), np.array([0.0, 0.0])):
+        cert = sdp_fast._certificate(data, lay, 0.0, bad, np.ones(data.J), np.zeros(0), np.zeros(0))
+        assert cert.lower_bound is None
+    cert = sdp_fast._certificate(data, lay, np.inf, np.ones(2), np.ones(data.J), np.zeros(0), np.zeros(0))
+    assert cert.lower_bound is None
+
+
+@pytest.mark.parametrize("seed", [70, 71, 72])
+def test_compiled_primal_check_matches_numpy(seed):
+    rng = np.random.default_rng(seed)
+    problem = random_problem(rng, 6, 4, extra_rows=2, L=2)
+    data = relax(problem, tighten=bool(seed % 2))
+    lay = sdp_fast.layout(data)
+    m = data.size
+    for rank in (1, 3, m):
+        W = rng.normal(size=(m, rank))
+        U = W @ W.T / m
+        U[-1, -1] = 1.0 + 1e-3 * rng.normal()
+        for perturb in (0.0, 1e-4):
+            V = U - perturb * np.eye(m)  # slightly indefinite: -lambda_min enters the residual
+            t_values, s_values = np.empty(data.K), np.empty(data.L)
+            trCU, residual, rank_c = sdp_fast._primal_check(
+                lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left, lay.rlt_right, V.copy(), 1e-6,
+                t_values, s_values)
+            assert residual == pytest.approx(relaxation_residual(data, V), rel=1e-9, abs=1e-13)
+            assert rank_c == numerical_rank(V)
+            assert trCU == pytest.approx(float(np.sum(data.C * V)), rel=1e-12, abs=1e-12)
+            assert np.allclose(t_values, np.einsum("kij,ij->k", data.T, V), rtol=1e-12, atol=1e-12)
+            assert np.allclose(s_values, np.einsum("lij,ij->l", data.S, V), rtol=1e-12, atol=1e-12)
+
+
+# -- the trace direction -----------------------------------------------------------------------------
+def test_trace_direction_is_lazy_and_memoised_per_bounds():
+    rng = np.random.default_rng(80)
+    problem = random_problem(rng, 5, 3, extra_rows=2)
+    first, second = relax(problem), relax(problem)
+    assert "trace" not in first._cache  # not computed by relax
+    assert first.trace_bound == second.trace_bound
+    assert first._cache["trace"] is second._cache["trace"]  # memoised on the bytes of h
+    nu, lam, min_eig = _trace_direction(np.asarray(first.h), first.n)
+    assert np.array_equal(first.trace_direction_nu, nu)
+    assert first.trace_direction_lambda == lam and first.trace_direction_min_eig == min_eig
+    D = first.trace_direction
+    assert np.linalg.eigvalsh(D)[0] >= min_eig * (1 - 1e-12)
+    with pytest.raises(ValueError):
+        first.trace_direction_nu[0] = 1.0  # frozen: the memo is shared
+
+
+def test_warm_up_compiles_both_paths():
+    sdp_fast.warm_up()  # must not raise; compiles the constraint-generation path as well

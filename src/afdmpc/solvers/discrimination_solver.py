@@ -381,6 +381,10 @@ def warm_up(sdp_solver: str = "fast") -> None:
         terms=[(np.diag([2.0, 0.5]), np.array([0.1, 0.0]), 0.0), (np.diag([0.5, 2.0]), np.zeros(2), 0.1)],
         Q_c=np.eye(2), q_c=np.zeros(2), separation=[(np.eye(2), np.zeros(2), 0.9)],
     )
+    if sdp_solver == "fast":
+        from .sdp_fast import warm_up as warm_up_sdp
+
+        warm_up_sdp()  # both paths of the SDP kernel, constraint generation included
     solve_discrimination(problem, method="refined", n_draws=4, sdp_solver=sdp_solver)
     U = np.eye(3)
     randomize(problem, U, 2, 0)

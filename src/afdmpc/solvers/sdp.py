@@ -34,6 +34,12 @@ interior-point method of :mod:`.sdp_fast`; ``"clarabel"``: Clarabel called direc
 the solution back to the problem's units.  The ``lower_bound`` of a solution is certified: it is
 the dual objective at a multiplier vector that was checked to be dual feasible (``Z`` positive
 semidefinite after an explicit correction, see :func:`certify_dual`), never an unchecked number.
+
+:func:`relax` runs at every control step, so it only copies the data once into the homogenised
+matrices (about 15 microseconds at the paper's example); the trace direction that the
+certificate may need (:class:`SDPData`) is computed on first use and memoised per bound matrix.
+The fast backend passes :func:`certify_dual` a compiled eigenvalue routine and builds its
+solution with :func:`assemble_solution`; the Clarabel backend uses :func:`finish_solution`.
 """
 
 from __future__ import annotations
@@ -267,15 +273,6 @@ def _trace_direction_of(h_bytes: bytes, J: int, n: int) -> _TraceDirection:
     return _TraceDirection(_frozen(nu), float(lam), float(min_eig), _frozen(direction), bound)
 
 
-def _largest_entry(*arrays: np.ndarray) -> float:
-    """``max |x|`` over the entries of all ``arrays`` (0 if all are empty), without copies."""
-    best = 0.0
-    for arr in arrays:
-        if arr.size:
-            best = max(best, float(arr.max()), -float(arr.min()))
-    return best
-
-
 def relax(problem: DiscriminationProblem, *, tighten: bool = False) -> SDPData:
     """Build the semidefinite relaxation (14) of ``problem`` as scaled plain arrays.
 
@@ -300,21 +297,22 @@ def relax(problem: DiscriminationProblem, *, tighten: bool = False) -> SDPData:
     m = n + 1
     terms, sep = problem.terms, problem.separation
     K, L = terms.M.shape[0], sep.M.shape[0]
-    scale = _largest_entry(problem.Q_J, problem.q_J, terms.M, terms.m, terms.z)
-    scale = scale if scale > 0.0 else 1.0
-
-    C = np.zeros((m, m))
-    C[:n, :n] = problem.Q_J
-    C[:n, n] = problem.q_J
-    C[n, :n] = problem.q_J
-    C /= scale
-    T = np.empty((K, m, m))
+    # C and the T_k in one buffer: one pass finds the scale, one divides (this runs every step)
+    CT = np.empty((K + 1, m, m))
+    CT[0, :n, :n] = problem.Q_J
+    CT[0, :n, n] = problem.q_J
+    CT[0, n, :n] = problem.q_J
+    CT[0, n, n] = 0.0
     if K:
-        T[:, :n, :n] = terms.M
-        T[:, :n, n] = terms.m
-        T[:, n, :n] = terms.m
-        T[:, n, n] = terms.z
-        T /= scale
+        CT[1:, :n, :n] = terms.M
+        CT[1:, :n, n] = terms.m
+        CT[1:, n, :n] = terms.m
+        CT[1:, n, n] = terms.z
+    scale = max(float(CT.max()), -float(CT.min()))
+    scale = scale if scale > 0.0 else 1.0
+    CT /= scale
+    CT.setflags(write=False)
+    C, T = CT[0], CT[1:]
     S = np.empty((L, m, m))
     if L:
         S[:, :n, :n] = sep.M
@@ -338,7 +336,7 @@ def relax(problem: DiscriminationProblem, *, tighten: bool = False) -> SDPData:
         index = np.zeros((0, 2), dtype=np.int64)
         sign = np.zeros((0, 2))
     index.setflags(write=False)
-    for arr in (C, T, S, h, S_scale, sign):
+    for arr in (S, h, S_scale, sign):
         arr.setflags(write=False)
     S_rhs = 1.0 / S_scale if L else np.zeros(0)
     S_rhs.setflags(write=False)

@@ -21,11 +21,16 @@ Each iteration is an infeasible-start HKM step with Mehrotra's predictor-correct
 complement ``M_ij = tr(A_i Z^{-1} A_j U)`` is formed from the small matrices directly (the
 full block is the Gram matrix of ``G_k = L_Z^{-1} F_k L_U``; the mixed block from ``F_k Z^{-1} V'``
 and ``U V'``; the low-rank block from the Gram matrices ``V Z^{-1} V'`` and ``V U V'``), bordered
-by the one free variable ``s`` and solved by a Cholesky factorisation.  Every array is
-allocated once per solve and every product is one BLAS call into a preallocated output, so an
-iteration at the paper's size costs about ten microseconds.
+by the one free variable ``s`` and solved by a Cholesky factorisation.  Step lengths are the
+lower ends of brackets found by Cholesky tests of ``X + a dX`` (relative width 3e-3 for the
+corrector, 0.1 for the predictor, whose steps only set the centring parameter).  Every array is
+allocated once per solve, every product is one BLAS call into a preallocated output, and the
+short dot products are vectorised (reassociation allowed, IEEE NaN/inf semantics kept), so an
+iteration at the paper's size (m = 11, 10 terms, 10 bounds) costs about 20 microseconds on a
+2-core machine, and a solve 14 iterations (median).
 
-Constraint generation (``constraint_generation``, on by default when there are many full rows):
+Constraint generation (``constraint_generation``, on by default when there are many full rows,
+e.g. the 120 terms of a bank of four models with ``T_b = 20``):
 at the optimum only a few of the ``K`` epigraph rows ``s <= tr(T_k U)`` (and of the separation
 rows) are active.  The solver starts from a working set (the rows that are smallest at the
 rank-one matrix of a cheap guess, the clipped minimiser of ``J``), solves that smaller SDP,
@@ -74,19 +79,23 @@ from .sdp import (
     failed_solution,
 )
 
-__all__ = ["solve", "FastLayout", "layout", "CG_MIN_ROWS"]
+__all__ = ["solve", "warm_up", "FastLayout", "layout", "CG_MIN_ROWS"]
 
 # status codes of the compiled kernel
 _CONVERGED, _MAX_ITER, _INFEASIBLE, _UNBOUNDED, _STALLED, _FAILED, _FAILED_SCHUR = 0, 1, 2, 3, 4, 5, 6
 
 # constraint generation is used by default when there are more full rows (terms + separation
-# constraints) than this: below it one solve of the whole SDP is cheaper than two of a part
+# constraints) than this and than n + 1: below it one solve of the whole SDP is cheaper than the
+# two or three solves of a part (measured: 0.37 against 0.42 ms at the paper's K = 10, n = 10)
 CG_MIN_ROWS = 24
-_CG_MAX_ROUNDS = 12
+_CG_MAX_ROUNDS = 20
 _CG_INITIAL = 0.25
 _CG_PER_ROUND = 0.25
 _EPS = float(np.finfo(float).eps)
 _NO_DIRECTION = np.zeros(0)
+# step lengths are bracketed by Cholesky tests of X + a dX to these relative widths (lower end)
+_STEP_REL = 3e-3
+_PREDICTOR_STEP_REL = 0.1
 # Reassociation lets LLVM vectorise the many short dot products (without it each is a chain of
 # dependent additions); NaN and infinity keep their IEEE meaning (no "nnan"/"ninf" flags), and
 # the error bounds of the Cholesky and Householder steps do not depend on the summation order.
@@ -216,7 +225,8 @@ def _lower_inverse(Lf, out):
 
 
 @njit(cache=True, fastmath=_REASSOCIATE)
-def _chol_solve(Lf, b, out):
+def _chol_solve(Lf, Lt, b, out):
+    """Solve ``Lf Lf' x = b``; ``Lt`` is ``Lf'`` (rows for the backward pass, contiguous)."""
     n = Lf.shape[0]
     for i in range(n):
         v = b[i]
@@ -226,8 +236,8 @@ def _chol_solve(Lf, b, out):
     for i in range(n - 1, -1, -1):
         v = out[i]
         for k in range(i + 1, n):
-            v -= Lf[k, i] * out[k]
-        out[i] = v / Lf[i, i]
+            v -= Lt[i, k] * out[k]
+        out[i] = v / Lt[i, i]
 
 
 @njit(cache=True, fastmath=_REASSOCIATE)
@@ -318,74 +328,29 @@ def _gershgorin(d, e):
 
 
 @njit(cache=True, fastmath=_REASSOCIATE)
-def _max_step_psd(Linv, dX, full, W, tmp, trial, factor, d, e, hv, hp):
-    """Largest a with X + a dX >= 0 (X = L L', Linv = L^{-1}); inf if none bounds it.
-
-    If ``X + full dX`` is positive definite (one Cholesky), ``full`` is returned: callers cap
-    the step there anyway.  Otherwise the smallest eigenvalue of ``Linv dX Linv'`` is bracketed
-    by Sturm bisection on its tridiagonal form and the bracket's lower end is used (a slightly
-    short step, never a long one).  ``W .. hp`` are work arrays.
-    """
-    n = W.shape[0]
-    np.dot(Linv, dX, tmp)
-    np.dot(tmp, Linv.T, W)
-    for i in range(n):
-        for j in range(i):
-            a = 0.5 * (W[i, j] + W[j, i])
-            W[i, j] = a
-            W[j, i] = a
-    for i in range(n):
-        for j in range(n):
-            trial[i, j] = full * W[i, j]
-        trial[i, i] += 1.0
-    if _cholesky(trial, factor):
-        return full
-    for i in range(n - 1):
-        e[i] = 0.0
-    _tridiagonalise(W, d, e, hv, hp)
-    lo = 0.0
-    for i in range(n):
-        r = 0.0
-        if i > 0:
-            r += abs(e[i - 1])
-        if i < n - 1:
-            r += abs(e[i])
-        lo = min(lo, d[i] - r)
-    hi = min(0.0, -1.0 / full)  # the Cholesky above showed lambda_min < -1/full
-    if lo >= hi:
-        return -1.0 / min(lo, hi) if min(lo, hi) < 0.0 else np.inf
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if _count_below(d, e, mid) > 0:
-            hi = mid
-        else:
-            lo = mid
-        if hi - lo <= 1e-3 * abs(lo):
-            break
-    return -1.0 / lo
-
-
-@njit(cache=True, fastmath=_REASSOCIATE)
-def _max_step_coarse(X, dX, full, trial, factor, tests):
-    """A lower estimate of the largest a <= full with X + a dX > 0, by Cholesky tests: bisection
-    of [0, full] (``tests`` halvings), then halving until a positive definite point is found.
-    For the predictor, whose step lengths only set the centring parameter."""
+def _max_step_chol(X, dX, full, rel, trial, factor):
+    """A lower estimate of the largest a <= full with X + a dX > 0, by Cholesky tests only:
+    ``full`` if that is positive definite, else halving until a positive definite point is
+    found, then bisection until the bracket is ``rel`` of its upper end."""
     n = X.shape[0]
     lo = 0.0
     hi = full
-    for it in range(tests + 60):
-        a = hi if it == 0 else (0.5 * (lo + hi) if it <= tests or lo > 0.0 else 0.5 * hi)
+    a = full
+    for _ in range(200):
         for i in range(n):
             for j in range(n):
                 trial[i, j] = X[i, j] + a * dX[i, j]
         if _cholesky(trial, factor):
-            if it == 0:
+            if a == full:
                 return full
             lo = a
-            if it >= tests:
-                break
         else:
             hi = a
+        if lo > 0.0 and hi - lo <= rel * hi:
+            break
+        a = 0.5 * (lo + hi) if lo > 0.0 else 0.5 * hi
+        if hi < 1e-300:
+            break
     return lo
 
 
@@ -413,37 +378,62 @@ def _low_values(G, nf, term_ptr, term_a, term_b, term_c, out):
 
 
 @njit(cache=True, fastmath=_REASSOCIATE)
-def _apply_A(X, Fflat, V, term_ptr, term_a, term_b, term_c, XVt, VXV, out):
-    """out_i = <A_i, sym(X)> for the full rows (``Fflat`` (nf, m*m)) then the low-rank rows."""
+def _apply_A(X, Fflat, V, term_ptr, term_a, term_b, term_c, diag_only, VX, VXV, out):
+    """out_i = <A_i, sym(X)> for the full rows (``Fflat`` (nf, m*m)) then the low-rank rows.
+
+    ``diag_only``: every low-rank row is one term ``c v_a v_a'`` (no RLT rows), whose value is
+    the quadratic form ``c v_a' X v_a`` (one product ``V X`` instead of the Gram matrix)."""
     m = X.shape[0]
     nf = Fflat.shape[0]
     if nf > 0:
         np.dot(Fflat, X.reshape(m * m), out[:nf])
-    np.dot(X, V.T, XVt)
-    np.dot(V, XVt, VXV)
-    _low_values(VXV, nf, term_ptr, term_a, term_b, term_c, out)
+    np.dot(V, X, VX)
+    if diag_only:
+        for r in range(term_ptr.shape[0] - 1):
+            t = term_ptr[r]
+            a = term_a[t]
+            acc = 0.0
+            for p in range(m):
+                acc += VX[a, p] * V[a, p]
+            out[nf + r] = term_c[t] * acc
+    else:
+        np.dot(VX, V.T, VXV)
+        _low_values(VXV, nf, term_ptr, term_a, term_b, term_c, out)
 
 
 @njit(cache=True, fastmath=_REASSOCIATE)
-def _apply_At(yv, Fflat, V, term_ptr, term_a, term_b, term_c, Ysm, YV, VtYV, out):
+def _apply_At(yv, Fflat, V, term_ptr, term_a, term_b, term_c, diag_only, Ysm, YV, VtYV, out):
     """out = sum_i y_i A_i (symmetric)."""
     m = out.shape[0]
     nf = Fflat.shape[0]
+    nv = V.shape[0]
     flat = out.reshape(m * m)
     if nf > 0:
         np.dot(yv[:nf], Fflat, flat)
     else:
         flat[:] = 0.0
-    Ysm[:, :] = 0.0
-    for r in range(term_ptr.shape[0] - 1):
-        yr = yv[nf + r]
-        for t in range(term_ptr[r], term_ptr[r + 1]):
-            a = term_a[t]
-            b = term_b[t]
-            c = 0.5 * yr * term_c[t]
-            Ysm[a, b] += c
-            Ysm[b, a] += c
-    np.dot(Ysm, V, YV)
+    if diag_only:
+        # sum_r y_r c_r v_a v_a' = V' diag(coef) V
+        for a in range(nv):
+            Ysm[0, a] = 0.0
+        for r in range(term_ptr.shape[0] - 1):
+            t = term_ptr[r]
+            Ysm[0, term_a[t]] += yv[nf + r] * term_c[t]
+        for a in range(nv):
+            c = Ysm[0, a]
+            for p in range(m):
+                YV[a, p] = c * V[a, p]
+    else:
+        Ysm[:, :] = 0.0
+        for r in range(term_ptr.shape[0] - 1):
+            yr = yv[nf + r]
+            for t in range(term_ptr[r], term_ptr[r + 1]):
+                a = term_a[t]
+                b = term_b[t]
+                c = 0.5 * yr * term_c[t]
+                Ysm[a, b] += c
+                Ysm[b, a] += c
+        np.dot(Ysm, V, YV)
     np.dot(V.T, YV, VtYV)
     for p in range(m):
         for q in range(m):
@@ -451,29 +441,28 @@ def _apply_At(yv, Fflat, V, term_ptr, term_a, term_b, term_c, Ysm, YV, VtYV, out
 
 
 @njit(cache=True, fastmath=_REASSOCIATE)
-def _schur(Li_Z, L_U, Fv, Fflat, Pu, Qz, Pz, WU, term_ptr, term_a, term_b, term_c,
-           B, Bh, Gh, Gflat, Mff, FQ, M):
+def _schur(Li_Z, L_U, Fh, Fv, Pu, Qz, Pz, WU, term_ptr, term_a, term_b, term_c, diag_only,
+           B1, B2, Gt, Mff, FQ, colsum, M):
     """M_ij = tr(A_i Z^{-1} A_j U) with Z^{-1} = Li_Z' Li_Z and U = L_U L_U'.
 
-    Full rows: ``G_k = Li_Z F_k L_U`` for all k by two products over the stacked ``F_k``, then
-    ``M_ik = <G_i, G_k>``.  Mixed: ``tr(F_k Z^{-1} sym(v_a v_b') U) = sym((U v_b)' F_k (Z^{-1} v_a))``
-    with ``Pu = U V'``, ``Qz = Z^{-1} V'`` and ``FQ`` the stacked ``F_k Qz``.  Low-rank: from the
-    Gram matrices ``Pz = V Z^{-1} V'`` and ``WU = V U V'``.
+    Full rows: ``G_k' = L_U' F_k Li_Z'`` for all k by two products over the stacked ``F_k``
+    (``Fh`` side by side, ``Fv`` on top of each other), then ``M_ik = <G_i, G_k>``.  Mixed:
+    ``tr(F_k Z^{-1} sym(v_a v_b') U) = sym((U v_b)' F_k (Z^{-1} v_a))`` with ``Pu = U V'``,
+    ``Qz = Z^{-1} V'`` and ``FQ`` the stacked ``F_k Qz``.  Low-rank: from the Gram matrices
+    ``Pz = V Z^{-1} V'`` and ``WU = V U V'``.  ``diag_only``: one term ``c v_a v_a'`` per row.
     """
     m = L_U.shape[0]
-    nf = Fflat.shape[0]
+    nf = Fv.shape[0] // m
     nl = term_ptr.shape[0] - 1
+    nv = Pu.shape[1]
     if nf > 0:
-        np.dot(Fv, L_U, B)  # block k (rows k m .. k m + m - 1): F_k L_U
+        np.dot(L_U.T, Fh, B1)  # block k (columns): L_U' F_k
         for k in range(nf):
             for p in range(m):
                 for q in range(m):
-                    Bh[p, k * m + q] = B[k * m + p, q]
-        np.dot(Li_Z, Bh, Gh)  # block k (columns): G_k
-        for k in range(nf):
-            for p in range(m):
-                for q in range(m):
-                    Gflat[k, p * m + q] = Gh[p, k * m + q]
+                    B2[k * m + p, q] = B1[p, k * m + q]
+        np.dot(B2, Li_Z.T, Gt)  # block k (rows): G_k', contiguous: row k of Gflat is vec(G_k')
+        Gflat = Gt.reshape(nf, m * m)
         np.dot(Gflat, Gflat.T, Mff)
         for i in range(nf):
             for k in range(nf):
@@ -481,6 +470,19 @@ def _schur(Li_Z, L_U, Fv, Fflat, Pu, Qz, Pz, WU, term_ptr, term_a, term_b, term_
         np.dot(Fv, Qz, FQ)  # block k (rows): F_k Z^{-1} V'
         for k in range(nf):
             base = k * m
+            if diag_only:
+                # colsum_a = (U v_a)' F_k (Z^{-1} v_a), by rows of Pu and FQ (contiguous)
+                for a in range(nv):
+                    colsum[a] = 0.0
+                for p in range(m):
+                    for a in range(nv):
+                        colsum[a] += Pu[p, a] * FQ[base + p, a]
+                for r in range(nl):
+                    t = term_ptr[r]
+                    v = term_c[t] * colsum[term_a[t]]
+                    M[nf + r, k] = v
+                    M[k, nf + r] = v
+                continue
             for r in range(nl):
                 v = 0.0
                 for t in range(term_ptr[r], term_ptr[r + 1]):
@@ -497,6 +499,19 @@ def _schur(Li_Z, L_U, Fv, Fflat, Pu, Qz, Pz, WU, term_ptr, term_a, term_b, term_
                     v += term_c[t] * acc
                 M[nf + r, k] = v
                 M[k, nf + r] = v
+    if diag_only:
+        # tr(c v_a v_a' Z^{-1} c' v_g v_g' U) = c c' Pz[a, g] WU[g, a]
+        for r in range(nl):
+            tr_ = term_ptr[r]
+            a = term_a[tr_]
+            cr = term_c[tr_]
+            for q in range(r, nl):
+                tq = term_ptr[q]
+                g = term_a[tq]
+                v = cr * term_c[tq] * Pz[a, g] * WU[g, a]
+                M[nf + r, nf + q] = v
+                M[nf + q, nf + r] = v
+        return
     for r in range(nl):
         for q in range(r, nl):
             v = 0.0
@@ -514,19 +529,20 @@ def _schur(Li_Z, L_U, Fv, Fflat, Pu, Qz, Pz, WU, term_ptr, term_a, term_b, term_
 
 
 @njit(cache=True, fastmath=_REASSOCIATE)
-def _solve_bordered(LM, fs, x2, fx2, use_s, M, rhs, rs, dy, x1, res):
-    """Solve [M f; f' 0][dy; ds] = [rhs; rs] from the Cholesky factor LM of M (one refinement)."""
+def _solve_bordered(LM, LMt, fs, x2, fx2, use_s, M, rhs, rs, dy, x1, res, refine):
+    """Solve [M f; f' 0][dy; ds] = [rhs; rs] from the Cholesky factor LM of M (``refine``: one
+    step of iterative refinement against the shifted M that was factorised)."""
     ny = rhs.shape[0]
-    _chol_solve(LM, rhs, x1)
-    # one step of iterative refinement against the (shifted) M that was factorised
-    for i in range(ny):
-        acc = rhs[i]
-        for j in range(ny):
-            acc -= M[i, j] * x1[j]
-        res[i] = acc
-    _chol_solve(LM, res, dy)
-    for i in range(ny):
-        x1[i] += dy[i]
+    _chol_solve(LM, LMt, rhs, x1)
+    if refine:
+        for i in range(ny):
+            acc = rhs[i]
+            for j in range(ny):
+                acc -= M[i, j] * x1[j]
+            res[i] = acc
+        _chol_solve(LM, LMt, res, dy)
+        for i in range(ny):
+            x1[i] += dy[i]
     ds = 0.0
     if use_s:
         acc = 0.0
@@ -559,7 +575,7 @@ def _sym_step(Zi, AtD, U, base, tmp, T1, out, accumulate):
 
 @njit(cache=True, fastmath=_REASSOCIATE)
 def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s,
-         gap_tol, feas_tol, max_iter, trace_scale, coarse_tests=4):
+         gap_tol, feas_tol, max_iter, trace_scale):
     """Infeasible-start HKM predictor-corrector; returns the best iterate seen (see module doc)."""
     m = C.shape[0]
     nf = F.shape[0]
@@ -602,7 +618,6 @@ def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_sla
     L_U = np.zeros((m, m))
     L_Z = np.zeros((m, m))
     Li_Z = np.zeros((m, m))
-    Li_U = np.zeros((m, m))
     Zi = np.empty((m, m))
     Rd = np.empty((m, m))
     AtY = np.empty((m, m))
@@ -617,30 +632,34 @@ def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_sla
     dUa = np.zeros((m, m))
     dZa = np.zeros((m, m))
     VtYV = np.empty((m, m))
-    sw_W = np.empty((m, m))
-    sw_tmp = np.empty((m, m))
     sw_trial = np.empty((m, m))
     sw_factor = np.empty((m, m))
-    sw_d = np.empty(m)
-    sw_e = np.zeros(max(m - 1, 1))
-    sw_v = np.empty(m)
-    sw_p = np.empty(m)
     Pu = np.empty((m, nv))
     Qz = np.empty((m, nv))
-    XVt = np.empty((m, nv))
     WU = np.empty((nv, nv))
     Pz = np.empty((nv, nv))
     VXV = np.empty((nv, nv))
     Ysm = np.empty((nv, nv))
     YV = np.empty((nv, m))
-    B = np.empty((nf * m, m))
-    Bh = np.empty((m, nf * m))
-    Gh = np.empty((m, nf * m))
-    Gflat = np.empty((nf, m * m))
+    Fh = np.empty((m, nf * m))  # the F_k side by side
+    for k in range(nf):
+        for p in range(m):
+            for q in range(m):
+                Fh[p, k * m + q] = F[k, p, q]
+    B1 = np.empty((m, nf * m))
+    B2 = np.empty((nf * m, m))
+    Gt = np.empty((nf * m, m))
     Mff = np.empty((nf, nf))
+    colsum = np.empty(nv)
+    VX = np.empty((nv, m))
+    diag_only = True
+    for r in range(nl):
+        if term_ptr[r + 1] - term_ptr[r] != 1 or term_a[term_ptr[r]] != term_b[term_ptr[r]]:
+            diag_only = False
     FQ = np.empty((nf * m, nv))
     M = np.zeros((ny, ny))
     LM = np.zeros((ny, ny))
+    LMt = np.zeros((ny, ny))
     AU = np.empty(ny)
     rp = np.empty(ny)
     AG = np.empty(ny)
@@ -674,7 +693,6 @@ def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_sla
             status = _FAILED
             break
         _lower_inverse(L_Z, Li_Z)
-        _lower_inverse(L_U, Li_U)
         np.dot(Li_Z.T, Li_Z, Zi)
 
         # residuals; A(U) from the Gram matrix V U V' (kept for the Schur complement)
@@ -683,7 +701,7 @@ def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_sla
         np.dot(U, V.T, Pu)
         np.dot(V, Pu, WU)
         _low_values(WU, nf, term_ptr, term_a, term_b, term_c, AU)
-        _apply_At(y, Fflat, V, term_ptr, term_a, term_b, term_c, Ysm, YV, VtYV, AtY)
+        _apply_At(y, Fflat, V, term_ptr, term_a, term_b, term_c, diag_only, Ysm, YV, VtYV, AtY)
         sum_fy = 0.0
         dobj = 0.0
         wy = 0.0
@@ -748,8 +766,8 @@ def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_sla
 
         np.dot(Zi, V.T, Qz)
         np.dot(V, Qz, Pz)
-        _schur(Li_Z, L_U, Fv, Fflat, Pu, Qz, Pz, WU, term_ptr, term_a, term_b, term_c,
-               B, Bh, Gh, Gflat, Mff, FQ, M)
+        _schur(Li_Z, L_U, Fh, Fv, Pu, Qz, Pz, WU, term_ptr, term_a, term_b, term_c, diag_only,
+               B1, B2, Gt, Mff, FQ, colsum, M)
         diag_max = 0.0
         for i in range(ny):
             if slack[i] > 0.0:
@@ -770,9 +788,12 @@ def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_sla
         if not factored:
             status = _FAILED_SCHUR
             break
+        for i in range(ny):
+            for j in range(i + 1):
+                LMt[j, i] = LM[i, j]
         fx2 = 1.0
         if use_s:
-            _chol_solve(LM, fs, x2)
+            _chol_solve(LM, LMt, fs, x2)
             fx2 = 0.0
             for i in range(ny):
                 fx2 += fs[i] * x2[i]
@@ -789,7 +810,7 @@ def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_sla
         else:
             np.dot(Zi, Rd, tmp)
             np.dot(tmp, U, ZiRdU)
-            _apply_A(ZiRdU, Fflat, V, term_ptr, term_a, term_b, term_c, XVt, VXV, AZiRdU)
+            _apply_A(ZiRdU, Fflat, V, term_ptr, term_a, term_b, term_c, diag_only, VX, VXV, AZiRdU)
         for phase in range(2):
             # Gm = target Z^{-1} - U - Z^{-1} Rd U - Z^{-1} (dZa dUa); A(U) is known already
             if phase == 0:
@@ -810,15 +831,16 @@ def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_sla
                 for p in range(m):
                     for q in range(m):
                         Gm[p, q] = extra[p, q] - U[p, q] - ZiRdU[p, q]
-                _apply_A(extra, Fflat, V, term_ptr, term_a, term_b, term_c, XVt, VXV, AG)
+                _apply_A(extra, Fflat, V, term_ptr, term_a, term_b, term_c, diag_only, VX, VXV, AG)
                 for i in range(ny):
                     cw[i] = target - w[i] * y[i] - dwa[i] * dya[i]
                     rhs[i] = rp[i] + AU[i] + AZiRdU[i] - AG[i]
             for i in range(ny):
                 if slack[i] > 0.0:
                     rhs[i] += cw[i] / y[i]
-            ds = _solve_bordered(LM, fs, x2, fx2, use_s, M, rhs, rs, dy, x1, res)
-            _apply_At(dy, Fflat, V, term_ptr, term_a, term_b, term_c, Ysm, YV, VtYV, AtD)
+            # the predictor only sets the centring: its system is solved without refinement
+            ds = _solve_bordered(LM, LMt, fs, x2, fx2, use_s, M, rhs, rs, dy, x1, res, phase == 1)
+            _apply_At(dy, Fflat, V, term_ptr, term_a, term_b, term_c, diag_only, Ysm, YV, VtYV, AtD)
             for p in range(m):
                 for q in range(m):
                     dZ[p, q] = Rd[p, q] - AtD[p, q]
@@ -833,15 +855,15 @@ def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_sla
                 # system promised, which would stall the primal residual near 1e-8: refine the
                 # Newton step once against the residual of its primal equation (late iterations
                 # only: before that the error is far below the residual itself).
-                _apply_A(dU, Fflat, V, term_ptr, term_a, term_b, term_c, XVt, VXV, AdU)
+                _apply_A(dU, Fflat, V, term_ptr, term_a, term_b, term_c, diag_only, VX, VXV, AdU)
                 mismatch = 0.0
                 for i in range(ny):
                     res[i] = rp[i] - AdU[i] + slack[i] * dw[i] - fs[i] * ds
                     mismatch += res[i] * res[i]
                 if mismatch > 0.0:
                     rhs[:] = res
-                    dds = _solve_bordered(LM, fs, x2, fx2, use_s, M, rhs, 0.0, ddy, x1, res)
-                    _apply_At(ddy, Fflat, V, term_ptr, term_a, term_b, term_c, Ysm, YV, VtYV, AtD)
+                    dds = _solve_bordered(LM, LMt, fs, x2, fx2, use_s, M, rhs, 0.0, ddy, x1, res, True)
+                    _apply_At(ddy, Fflat, V, term_ptr, term_a, term_b, term_c, diag_only, Ysm, YV, VtYV, AtD)
                     _sym_step(Zi, AtD, U, Gm, tmp, T1, dU, True)
                     for p in range(m):
                         for q in range(m):
@@ -851,16 +873,10 @@ def _ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_sla
                         if slack[i] > 0.0:
                             dw[i] -= w[i] * ddy[i] / y[i]
                     ds += dds
-            if phase == 0 and coarse_tests > 0:
-                ap = min(_max_step_coarse(U, dU, full_step, sw_trial, sw_factor, coarse_tests),
-                         _max_step_vec(w, dw, slack))
-                ad = min(_max_step_coarse(Z, dZ, full_step, sw_trial, sw_factor, coarse_tests),
-                         _max_step_vec(y, dy, slack))
-            else:
-                ap = min(_max_step_psd(Li_U, dU, full_step, sw_W, sw_tmp, sw_trial, sw_factor, sw_d, sw_e,
-                                       sw_v, sw_p), _max_step_vec(w, dw, slack))
-                ad = min(_max_step_psd(Li_Z, dZ, full_step, sw_W, sw_tmp, sw_trial, sw_factor, sw_d, sw_e,
-                                       sw_v, sw_p), _max_step_vec(y, dy, slack))
+            # the predictor's steps only set the centring parameter: a coarse bracket will do
+            rel = _PREDICTOR_STEP_REL if phase == 0 else _STEP_REL
+            ap = min(_max_step_chol(U, dU, full_step, rel, sw_trial, sw_factor), _max_step_vec(w, dw, slack))
+            ad = min(_max_step_chol(Z, dZ, full_step, rel, sw_trial, sw_factor), _max_step_vec(y, dy, slack))
             if phase == 0:
                 apa = min(1.0, ap)
                 ada = min(1.0, ad)
@@ -1161,15 +1177,23 @@ def _initial_working_set(data: SDPData, size: int) -> tuple[np.ndarray, np.ndarr
     return t_index, s_index
 
 
+@njit(cache=True)
+def _trace_scale_of(h):
+    m = h.shape[1]
+    total = 1.0
+    for i in range(m - 1):
+        top = 0.0
+        for j in range(h.shape[0]):
+            top = max(top, abs(h[j, i]))
+        total += min(1.0 / (top * top), 1e12) if top > 0.0 else 1.0
+    return max(1.0, total / m)
+
+
 def _trace_scale(data: SDPData) -> float:
     """Scale ``tau`` of the starting point ``U = tau I``: ``tr(U)`` about the size of the
     feasible set's trace, estimated cheaply as ``1 + sum_i r_i^2`` with ``r_i = 1 / max_j |h_ji|``
     (exact for a box; the iteration count hardly depends on it within a factor of ten)."""
-    if not data.J:
-        return 1.0
-    column_max = np.abs(data.h[:, :-1]).max(axis=0)
-    radius2 = np.where(column_max > 0.0, 1.0 / np.maximum(column_max, 1e-150) ** 2, 1.0)
-    return max(1.0, (1.0 + float(np.sum(np.minimum(radius2, 1e12)))) / data.size)
+    return float(_trace_scale_of(data.h)) if data.J else 1.0
 
 
 def _certificate(data: SDPData, lay: FastLayout, lam: float, mu, nu, eta, zeta) -> DualCertificate:
@@ -1206,7 +1230,8 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
     constraint_generation
         Solve with a working set of the full rows (terms and separation constraints), adding
         the violated ones until none is (module docstring).  None (default): when there are more
-        than :data:`CG_MIN_ROWS` full rows.  The result is that of the full SDP either way.
+        full rows than both :data:`CG_MIN_ROWS` and the order ``n + 1`` of ``U`` (below that one
+        solve of the whole SDP is cheaper).  The result is that of the full SDP either way.
 
     Returns
     -------
@@ -1219,7 +1244,8 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
     lay = layout(data)
     trace_scale = _trace_scale(data)
     K, L, J = lay.K, lay.L, lay.J
-    use_cg = constraint_generation if constraint_generation is not None else lay.n_full > CG_MIN_ROWS
+    use_cg = (constraint_generation if constraint_generation is not None
+              else lay.n_full > max(CG_MIN_ROWS, lay.m))
     use_cg = bool(use_cg) and lay.n_full > 1
     t_values = np.empty(K)
     s_values = np.empty(L)
@@ -1255,8 +1281,9 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
         s_new = np.setdiff1d(s_new, s_index, assume_unique=True)
         if t_new.size == 0 and s_new.size == 0:
             break
-        # the most violated first, a bounded number per round (each adds a row to the Schur system)
-        per_round = max(4, int(_CG_PER_ROUND * lay.m))
+        # the most violated first, a bounded number per round (each adds a row to the Schur system),
+        # doubled after the third round so that a large active set is reached in a few rounds
+        per_round = max(4, int(_CG_PER_ROUND * lay.m)) * 2 ** max(0, rounds - 3)
         if t_new.size > per_round:
             t_new = t_new[np.argsort(t_values[t_new])[:per_round]]
         if s_new.size > per_round:
@@ -1303,3 +1330,19 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
     return assemble_solution(data, U, s_full, cert, sdp_status, total_iterations,
                              1e3 * (time.perf_counter() - start), "fast", message,
                              residual=residual, rank=rank, primal_objective=trCU - smallest_term)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's on-disk cache) every kernel of :func:`solve`, including the
+    constraint-generation path, so that no control step pays for it (a few seconds the first
+    time after installation, milliseconds afterwards)."""
+    from .problem import DiscriminationProblem  # local: the solver itself needs only SDPData
+    from .sdp import relax
+
+    n = 2
+    terms = [(np.diag([2.0, 0.5]) * (1.0 + 0.1 * k), np.array([0.1, -0.05 * k]), 0.01 * k) for k in range(4)]
+    problem = DiscriminationProblem(Q_J=np.eye(n), q_J=np.array([0.3, -0.2]), terms=terms, Q_c=np.eye(n),
+                                    q_c=np.zeros(n), separation=[(np.eye(n), np.zeros(n), 0.9)])
+    data = relax(problem)
+    solve(data, constraint_generation=True)
+    solve(data, constraint_generation=False)
