@@ -62,7 +62,7 @@ def main() -> None:
     glob = np.array(glob)
     best = np.fmin(glob, np.fmin(np.array(rows["sdr"]["obj"]), np.array(rows["refined"]["obj"])))
     print(f"global (SCIP, {args.time_limit:g} s limit): proved optimal on {np.mean(glob_proved):.2f} of steps")
-    print(f"reference optimum per step = best of global, sdr and refined (SCIP's points may violate by ~1e-8)")
+    print("reference optimum per step = best of global, sdr and refined (SCIP's points may violate by ~1e-8)")
     print(f"{'method':8s} {'within ' + format(args.tol, 'g'):>12s} {'worst gap':>10s} {'certified':>10s} "
           f"{'median ms':>10s} {'p95 ms':>8s}")
     for m, r in rows.items():

@@ -1193,9 +1193,9 @@ def reproduce_campaign(out_dir: str | os.PathLike, runs: int | None = None, prog
     """The small campaign of ``afdmpc reproduce``: ``pitch-fault`` under noise, three controllers.
 
     Noise levels :data:`REPRODUCE_NOISE`, controllers plain, dithered (amplitude tuned) and
-    discriminating at rho_J = gamma_bar_1^2, a quarter and four times that, ``runs`` per noise level (default :data:`REPRODUCE_RUNS`), seed 0, on a local
-    cluster of 2 workers.  Returns ``{"rows": summary rows, "paired": paired rows, "markdown":
-    the summary table, "dither": amplitudes, "throughput": ..., "out_dir": ...}``.
+    discriminating at rho_J = gamma_bar_1^2, a quarter and four times that, ``runs`` per noise
+    level (default :data:`REPRODUCE_RUNS`), seed 0, on a local cluster of 2 workers.  Returns
+    ``{"rows": summary rows, "paired": paired rows, "markdown": the summary table, "dither": amplitudes, "throughput": ..., "out_dir": ...}``.
     """
     from .discrimination import Discriminator
     from .scenario import load_scenario

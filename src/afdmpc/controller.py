@@ -50,7 +50,7 @@ _PASS_THROUGH = (KeyboardInterrupt, SystemExit, GeneratorExit)
 Y_LIMIT = 1e100
 
 
-class Fallback(str, enum.Enum):
+class Fallback(enum.StrEnum):
     """Which link of the fallback chain produced the input."""
 
     NONE = "none"  # the requested method

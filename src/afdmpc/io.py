@@ -58,7 +58,7 @@ def to_jsonable(value):
         return int(value)
     if isinstance(value, (np.bool_,)):
         return bool(value)
-    if hasattr(value, "value") and isinstance(getattr(value, "value"), (str, int)):
+    if hasattr(value, "value") and isinstance(value.value, (str, int)):
         return value.value
     return value
 

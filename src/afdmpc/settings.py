@@ -11,7 +11,7 @@ from .errors import SettingsError
 __all__ = ["ControllerKind", "SolveMethod", "ControllerSettings"]
 
 
-class ControllerKind(str, enum.Enum):
+class ControllerKind(enum.StrEnum):
     """The controllers of the paper (Sections 2-3) and the dithered baseline."""
 
     PLAIN = "plain"  # (4)
@@ -27,7 +27,7 @@ class ControllerKind(str, enum.Enum):
                         ControllerKind.SOFT_ALL, ControllerKind.DISCRIMINATING)
 
 
-class SolveMethod(str, enum.Enum):
+class SolveMethod(enum.StrEnum):
     """How the nonconvex problems are solved."""
 
     SDR = "sdr"  # relaxation (14) + randomisation (Algorithm 1), as in the paper

@@ -206,7 +206,7 @@ class DiscriminationProblem:
         return u.shape == (self.n,) and bool(np.all(np.isfinite(u))) and self.constraint_violation(u) <= tol
 
 
-class SolveStatus(str, enum.Enum):
+class SolveStatus(enum.StrEnum):
     """What a discrimination solve achieved (a fixed list; see :class:`DiscriminationResult`)."""
 
     OPTIMAL = "optimal"  # certified: rank-one relaxation, zero gap, or a global solver's proof

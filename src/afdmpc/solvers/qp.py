@@ -28,7 +28,7 @@ __all__ = ["QPStatus", "QPResult", "solve_tracking_qp", "least_output_widening",
 REGULARISATION = 1e-9
 
 
-class QPStatus(str, enum.Enum):
+class QPStatus(enum.StrEnum):
     OPTIMAL = "optimal"
     INFEASIBLE = "infeasible"
     FAILED = "failed"
