@@ -1195,7 +1195,8 @@ def reproduce_campaign(out_dir: str | os.PathLike, runs: int | None = None, prog
     Noise levels :data:`REPRODUCE_NOISE`, controllers plain, dithered (amplitude tuned) and
     discriminating at rho_J = gamma_bar_1^2, a quarter and four times that, ``runs`` per noise
     level (default :data:`REPRODUCE_RUNS`), seed 0, on a local cluster of 2 workers.  Returns
-    ``{"rows": summary rows, "paired": paired rows, "markdown": the summary table, "dither": amplitudes, "throughput": ..., "out_dir": ...}``.
+    ``{"rows": ..., "paired": ..., "markdown": the summary table, "dither": amplitudes,
+    "throughput": ..., "out_dir": ...}``.
     """
     from .discrimination import Discriminator
     from .scenario import load_scenario
