@@ -281,3 +281,32 @@ def test_user_errors():
         solve_discrimination("not a problem")
     # the settings enum is accepted as well as its value
     assert solve_discrimination(problem, method=SolveMethod.SDR).method == "sdr"
+
+
+def test_a_centre_just_outside_the_polytope_is_repaired():
+    """An inexact SDP can leave phi = U[:n, n] outside a bound by ~1e-7: the draws must still work."""
+    from afdmpc.solvers.discrimination_solver import _repair_centre
+    from afdmpc.solvers.randomization import randomize
+
+    n = 3
+    problem = DiscriminationProblem(Q_J=np.eye(n), q_J=np.full(n, -5.0),
+                                    terms=[(0.1 * np.eye(n), np.zeros(n), 0.0)],
+                                    Q_c=np.eye(n), q_c=np.zeros(n))
+    phi = np.array([1.0 + 5e-7, 0.3, -0.2])  # the optimum sits on the bound u_0 = 1
+    U = np.eye(n + 1) * 1e-3
+    U[:n, :n] += np.outer(phi, phi)
+    U[:n, n] = U[n, :n] = phi
+    U[n, n] = 1.0
+    info = {}
+    repaired = _repair_centre(problem, U, phi, info)
+    assert "centre_repaired" in info
+    assert np.max(np.abs(repaired[:n, n])) <= 1.0 + 1e-9
+    result = randomize(problem, repaired, 20, 0)
+    assert result.u is not None and problem.is_feasible(result.u) and result.phi_feasible
+    # a feasible centre, or one far outside (not round-off), is left alone
+    inside = U.copy()
+    inside[:n, n] = inside[n, :n] = [0.9, 0.3, -0.2]
+    assert _repair_centre(problem, inside, inside[:n, n], {}) is inside
+    far = U.copy()
+    far[:n, n] = far[n, :n] = [1.5, 0.3, -0.2]
+    assert _repair_centre(problem, far, far[:n, n], {}) is far

@@ -29,7 +29,7 @@ import numpy as np
 
 from ..errors import SettingsError, SolverUnavailableError
 from .problem import DiscriminationProblem, DiscriminationResult, SolveStatus
-from .randomization import LineData, objective_value, randomize, violation_value
+from .randomization import CLIP_TOL, LineData, objective_value, randomize, violation_value
 from .refine import Refiner, RefineStatus
 from .sdp import SDPStatus, relax, solve_sdp
 
@@ -306,6 +306,39 @@ def solve_discrimination(problem: DiscriminationProblem, method: str = "refined"
                        timings, info, t_start)
 
 
+#: A centre outside the polytope by more than this is left alone (it is not round-off).
+_REPAIR_LIMIT = 1e-5
+
+
+def _repair_centre(problem, U, phi, info):
+    """Project ``phi = U[:n, n]`` onto the polytope when an inexact SDP left it just outside.
+
+    An interior-point solution satisfies ``h_j'Uh_j <= 1`` only to its tolerance, so ``phi`` can
+    violate a row by ~1e-7; every line of Algorithm 1 would then be infeasible at ``a = 0`` and
+    the draws would find nothing.  The repair is the closest point of the polytope (a DAQP QP),
+    written into the last column of a copy of ``U``; the bound is untouched.
+    """
+    if not problem.Q_c.shape[0]:
+        return U
+    excess = float(np.max(np.abs(problem.Q_c @ phi + problem.q_c))) - 1.0
+    if not (CLIP_TOL < excess <= _REPAIR_LIMIT):
+        return U
+    import daqp
+
+    n = problem.n
+    lo = -1.0 - problem.q_c
+    hi = 1.0 - problem.q_c
+    # DAQP wants writable buffers; the problem's arrays are read-only
+    x, _, flag, _ = daqp.solve(np.eye(n), -phi, np.array(problem.Q_c), hi, lo, primal_tol=1e-12)
+    if flag < 1 or not np.all(np.isfinite(x)):
+        return U
+    repaired = np.array(U, dtype=float)
+    repaired[:n, n] = x
+    repaired[n, :n] = x
+    info["centre_repaired"] = excess
+    return repaired
+
+
 def _after_relaxation(problem, method, U, sol, lower_bound, rank, n_draws, rng, deadline,
                       n_starts, max_refine_iter, timings, info, t_start) -> DiscriminationResult:
     # -- rank one: phi is the optimum when the relaxation is tight at it -------------------------
@@ -324,6 +357,7 @@ def _after_relaxation(problem, method, U, sol, lower_bound, rank, n_draws, rng, 
                            timings, info, t_start)
 
     # -- Algorithm 1 ---------------------------------------------------------------------------
+    U = _repair_centre(problem, U, phi, info)
     line_data = LineData(problem)
     rand = randomize(problem, U, n_draws, rng, deadline=deadline, line_data=line_data)
     t1 = time.perf_counter()
