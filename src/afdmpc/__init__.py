@@ -1,7 +1,7 @@
 """afdmpc: MPC with active model discrimination and fault detection.
 
 An implementation of S. Cheong and I. R. Manchester, "Model Predictive Control Combined with
-Model Discrimination and Fault Detection" (IFAC 2014): a bank of models is fitted to the last
+Model Discrimination and Fault Detection": a bank of models is fitted to the last
 few samples (eqs. 2-3), the best fit gives the mode and a state estimate, and an output-feedback
 MPC chooses the input, trading tracking against how distinguishable the models will be (eq. 13),
 solved through a semidefinite relaxation (14) and randomisation (Algorithm 1).
