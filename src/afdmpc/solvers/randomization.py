@@ -368,23 +368,24 @@ def _search_lines(directions, dA, grad_half, gamma, e, g0, dR, sep_half, omega, 
         a_lo, a_hi = _interval(e, g0, i)
         if not a_lo <= a_hi:
             continue
-        for k in range(K):
-            acc = 0.0
-            bcc = 0.0
-            for j in range(n):
-                acc += dA[i, k * n + j] * directions[i, j]
-                bcc += grad_half[k, j] * directions[i, j]
-            alpha[k] = acc
-            beta[k] = 2.0 * bcc
-        for l in range(L):
-            acc = 0.0
-            bcc = 0.0
-            for j in range(n):
-                acc += dR[i, l * n + j] * directions[i, j]
-                bcc += sep_half[l, j] * directions[i, j]
-            sigma[l] = acc
-            tau[l] = 2.0 * bcc
+        _along_line(dA, grad_half, directions, i, alpha, beta)
+        _along_line(dR, sep_half, directions, i, sigma, tau)
         out_a[i], out_f[i] = _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol)
+
+
+@njit(cache=True)
+def _along_line(dM, half, directions, i, quad, lin):
+    """Coefficients of a stack of quadratics along line ``i``: ``quad[k] = d'M_k d`` (from the
+    precomputed products ``dM[i, k n : (k+1) n] = M_k d``) and ``lin[k] = 2 half_k'd``."""
+    n = directions.shape[1]
+    for k in range(quad.shape[0]):
+        acc = 0.0
+        bcc = 0.0
+        for j in range(n):
+            acc += dM[i, k * n + j] * directions[i, j]
+            bcc += half[k, j] * directions[i, j]
+        quad[k] = acc
+        lin[k] = 2.0 * bcc
 
 
 @njit(cache=True)
