@@ -66,3 +66,36 @@ def test_the_default_cases():
     assert names[0].startswith("plain") and any(c.fresh_process for c in CASES)
     assert "discriminating, pitch-fault-vicinity" in names
     assert {(c.reference.N, c.reference.window) for c in CASES if c.reference} == {(4, 20), (8, 10)}
+
+
+def test_an_empty_compilation_cache_is_a_new_directory_and_the_default_is_untouched(monkeypatch):
+    import subprocess
+
+    from afdmpc import bench
+
+    seen = []
+
+    def fake_run(cmd, env=None, **kw):
+        seen.append(env)
+
+        class Done:
+            returncode = 0
+            stdout = "[[1.0], [2.0]]\n"
+            stderr = ""
+        if env is not None:
+            import os
+            assert os.path.isdir(env["NUMBA_CACHE_DIR"]) and not os.listdir(env["NUMBA_CACHE_DIR"])
+        return Done()
+
+    monkeypatch.setattr(subprocess, "run", fake_run)
+    assert bench._fresh_process_runs("x", 3) == [[1.0], [2.0]]
+    assert bench._fresh_process_runs("x", 3, empty_cache=True) == [[1.0], [2.0]]
+    assert seen[0] is None and "NUMBA_CACHE_DIR" in seen[1]
+
+
+def test_bench_case_filter_names_the_cases_when_nothing_matches(capsys):
+    from afdmpc.cli import main
+
+    assert main(["bench", "--case", "no such case"]) == 2
+    err = capsys.readouterr().err
+    assert "--case" in err and "plain, pitch-fault" in err and "Traceback" not in err

@@ -263,13 +263,22 @@ def time_case(case: StepCase, steps: int, seed: int = 0) -> list[float]:
     return [float(v) for v in traj.step_ms]
 
 
-def _fresh_process_runs(name: str, steps: int) -> list[list[float]]:
-    """Two runs of the case ``name`` in a new process: the step times of the first and the second."""
+def _fresh_process_runs(name: str, steps: int, empty_cache: bool = False) -> list[list[float]]:
+    """Two runs of the case ``name`` in a new process: the step times of the first and the second.
+
+    With ``empty_cache`` the process compiles every kernel afresh (numba's cache directory is a new,
+    empty one, as after a fresh install); the cache the library normally uses is left untouched.
+    """
+    import os
+    import tempfile
+
     code = ("import json, sys; from threadpoolctl import threadpool_limits; threadpool_limits(1); "
             "from afdmpc import bench; case = {c.name: c for c in bench.CASES}[sys.argv[1]]; "
             "n = int(sys.argv[2]); print(json.dumps([bench.time_case(case, n), bench.time_case(case, n)]))")
-    done = subprocess.run([sys.executable, "-c", code, name, str(steps)], capture_output=True, text=True,
-                          timeout=3600, check=False)
+    with tempfile.TemporaryDirectory(prefix="afdmpc-numba-") as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache} if empty_cache else None
+        done = subprocess.run([sys.executable, "-c", code, name, str(steps)], capture_output=True, text=True,
+                              timeout=3600, check=False, env=env)
     if done.returncode != 0:
         last = (done.stderr.strip().splitlines() or ["no output"])[-1]
         raise RuntimeError(f"the fresh-process run of {name!r} failed: {last}")
@@ -280,7 +289,10 @@ def _row(name: str, step_ms, **extra) -> dict[str, Any]:
     return {"case": name, **_stats(step_ms), **extra}
 
 
-HEAD = (f"{'case':58s} {'steps':>6s} {'median ms':>10s} {'p99 ms':>9s} {'max ms':>9s} "
+#: Width of the table's first column.
+CASE_WIDTH = 70
+
+HEAD = (f"{'case':{CASE_WIDTH}s} {'steps':>6s} {'median ms':>10s} {'p99 ms':>9s} {'max ms':>9s} "
         f"{'ref median ms':>14s} {'ratio':>6s} {'SDP rel diff':>12s} {'obj<=ref':>8s}")
 
 
@@ -290,7 +302,7 @@ def format_row(r: dict[str, Any]) -> str:
         v = r.get(key)
         return f"{v:{width}{fmt}}" if isinstance(v, (int, float)) and math.isfinite(v) else f"{'-':>{width}s}"
 
-    return (f"{r['case']:58s} {r['steps']:6d} {num('median_ms', '.3f', 10)} {num('p99_ms', '.3f', 9)} "
+    return (f"{r['case']:{CASE_WIDTH}s} {r['steps']:6d} {num('median_ms', '.3f', 10)} {num('p99_ms', '.3f', 9)} "
             f"{num('max_ms', '.3f', 9)} {num('reference_median_ms', '.1f', 14)} {num('speedup_median', '.1f', 6)} "
             f"{num('sdp_max_rel_diff', '.2e', 12)} {num('share_objective_not_worse', '.2f', 8)}")
 
@@ -305,8 +317,11 @@ MAX_REPEATS = 10_000
 
 
 def run_bench(json_path: str | None = None, repeats: int | None = None, quick: bool = False,
-              cases: tuple[StepCase, ...] = CASES, out=print) -> list[dict]:
+              cases: tuple[StepCase, ...] = CASES, out=print, empty_cache: bool = False) -> list[dict]:
     """Time every case and print one line per row as it finishes; returns the rows.
+
+    With ``empty_cache`` a case timed in a fresh process is also timed in a process whose
+    compilation cache is empty (two more rows: the first run then includes every compilation).
 
     Raises
     ------
@@ -336,6 +351,10 @@ def run_bench(json_path: str | None = None, repeats: int | None = None, quick: b
             first, second = _fresh_process_runs(case.name, steps)
             emit(_row(f"{case.name}, first run in a fresh process", first))
             emit(_row(f"{case.name}, second run", second))
+            if empty_cache:
+                first, second = _fresh_process_runs(case.name, steps, empty_cache=True)
+                emit(_row(f"{case.name}, first run, empty compilation cache", first))
+                emit(_row(f"{case.name}, second run, empty compilation cache", second))
         elif case.reference is not None:
             ref = case.reference
             r = bench_case(ref, episodes=episodes, reference_steps=(20 if quick else 60) if has_cvxpy else 0,

@@ -332,9 +332,15 @@ def _cmd_reproduce(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from .bench import run_bench
+    from .bench import CASES, run_bench
 
-    run_bench(json_path=args.json, repeats=args.repeats, quick=args.quick)
+    cases = CASES
+    if args.case:
+        cases = tuple(c for c in CASES if any(k.lower() in c.name.lower() for k in args.case))
+        if not cases:
+            raise SettingsError(f"matches no case (the cases: {'; '.join(c.name for c in CASES)})", field="--case")
+    run_bench(json_path=args.json, repeats=args.repeats, quick=args.quick, cases=cases,
+              empty_cache=args.empty_cache)
     return 0
 
 
@@ -428,6 +434,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     s.add_argument("--repeats", type=_int(1), default=None, help="closed-loop runs timed per case (default: 3)")
     s.add_argument("--quick", action="store_true", help="fewer steps and runs (a smoke test, not a measurement)")
+    s.add_argument("--case", action="append", default=None, metavar="TEXT",
+                   help="time only the cases whose name contains TEXT (repeatable; default: every case)")
+    s.add_argument("--empty-cache", action="store_true", dest="empty_cache",
+                   help="also time the fresh-process case with an empty compilation cache, as after a fresh "
+                        "install (compiles every kernel: about a minute more)")
     s.set_defaults(func=_cmd_bench)
 
     s = command("campaign", "Monte Carlo campaign of several controllers under noise",
