@@ -91,10 +91,11 @@ from ..sdp import (
 )
 from . import ipm as _ipm_module
 from .certificate import _certificate, _primal_check, _row_values
-from .generation import initial_working_set, violated_rows
+from .generation import WorkingSetMemory, active_rows, hinted_working_set, initial_working_set, violated_rows
 from .layout import FastLayout, _trace_scale, layout
 
-__all__ = ["solve", "warm_up", "warm_up_step_kernels", "FastLayout", "layout", "CG_MIN_ROWS"]
+__all__ = ["solve", "warm_up", "warm_up_step_kernels", "FastLayout", "layout", "CG_MIN_ROWS", "CG_CHECK_GAP",
+           "WorkingSetMemory"]
 
 # names kept for callers of the former single module (tests, benchmarks)
 _ipm = _ipm_module.ipm
@@ -108,6 +109,8 @@ _STALLED, _FAILED, _FAILED_SCHUR, _TIME_LIMIT = (_ipm_module.STALLED, _ipm_modul
 # two or three solves of a part (measured: 0.37 against 0.42 ms at the paper's K = 10, n = 10)
 CG_MIN_ROWS = 24
 _CG_MAX_ROUNDS = 20
+#: Relative gap at which a subproblem of constraint generation is first checked for violated rows.
+CG_CHECK_GAP = 3e-3
 
 
 def _check_options(tol, feas_tol, max_iter, constraint_generation, deadline) -> None:
@@ -153,23 +156,63 @@ def _far_from_feasible(lay: FastLayout, U: np.ndarray) -> bool:
     return not residual <= VACUOUS_RESIDUAL
 
 
+def _cold_state(m: int, ny: int) -> tuple:
+    """A placeholder :data:`.ipm.Iterate` for a cold start of :func:`.ipm.ipm_resumable` (ignored)."""
+    return _ipm_module.Iterate(np.empty((m, m)), np.empty((m, m)), np.empty(ny), np.empty(ny), np.empty(1),
+                               np.empty((m, m)), np.empty(ny), np.empty(10))
+
+
+def _run_resumable(lay: FastLayout, F, F_rhs, F_s, tol, feas_tol, max_iter, trace_scale, deadline,
+                   check_tol: float, state, it0: int):
+    """One call of the compiled :func:`.ipm.ipm_resumable` (cold when ``it0 = 0``)."""
+    if state is None:
+        state = _cold_state(lay.m, F.shape[0] + lay.n_low)
+    with np.errstate(all="ignore"):
+        return _ipm_module.ipm_resumable(lay.C, F, F_rhs, F_s, lay.V, lay.term_ptr, lay.term_a, lay.term_b,
+                                         lay.term_c, lay.low_rhs, lay.low_slack, lay.use_s, float(tol),
+                                         float(feas_tol), int(max_iter), float(trace_scale), float(deadline),
+                                         float(check_tol), state, int(it0))
+
+
 def _solve_rows(data: SDPData, lay: FastLayout, use_cg: bool, tol: float, feas_tol: float, max_iter: int,
-                deadline: float):
+                deadline: float, memory: WorkingSetMemory | None = None):
     """The kernel on the whole SDP, or constraint generation over working sets of its full rows.
+
+    With constraint generation each subproblem stops once at the checkpoint (relative gap
+    :data:`CG_CHECK_GAP`): when rows left out are violated there, the next working set is
+    solved at once; otherwise the subproblem is resumed where it stopped (the same iterates as
+    without the stop) and its solution checked again.
 
     Returns ``(status, iterations, rounds, gave_up, F rows, t_index, s_index, U, y, s)``; the
     indices are None when the last solve was of the whole SDP."""
     trace_scale = _trace_scale(data)
     t_values, s_values = np.empty(lay.K), np.empty(lay.L)
-    t_index, s_index = initial_working_set(data) if use_cg else (None, None)
+    t_index, s_index = hinted_working_set(data, memory) if use_cg else (None, None)
     total_iterations = rounds = 0
     gave_up = False
     feas_margin = max(feas_tol, 1e-3 * tol)
     while True:
         rounds += 1
         F, F_rhs, F_s = lay.full_rows(t_index, s_index)
-        status, iterations, _best, U, y, s, _info = _run_kernel(data, lay, F, F_rhs, F_s, tol, feas_tol,
-                                                                max_iter, trace_scale, deadline)
+        if t_index is None or s_index is None:
+            status, iterations, _best, U, y, s, _info = _run_kernel(data, lay, F, F_rhs, F_s, tol, feas_tol,
+                                                                    max_iter, trace_scale, deadline)
+        else:
+            status, iterations, _best, U, y, s, _info, state = _run_resumable(
+                lay, F, F_rhs, F_s, tol, feas_tol, max_iter, trace_scale, deadline, CG_CHECK_GAP, None, 0)
+            if status == _ipm_module.CHECKPOINT:
+                _row_values(lay.T, lay.S, state.U, t_values, s_values)
+                grown = violated_rows(t_values, s_values, lay.S_rhs, float(state.s[0]), t_index, s_index, rounds,
+                                      lay.m, feas_margin)
+                if grown is not None and rounds < _CG_MAX_ROUNDS:
+                    total_iterations += iterations
+                    if time.perf_counter() >= deadline:
+                        status = _TIME_LIMIT  # with the best iterate of this subproblem
+                        break
+                    t_index, s_index = grown
+                    continue
+                status, iterations, _best, U, y, s, _info, state = _run_resumable(
+                    lay, F, F_rhs, F_s, tol, feas_tol, max_iter, trace_scale, deadline, 0.0, state, iterations)
         total_iterations += iterations
         if t_index is None or s_index is None or status in (_INFEASIBLE, _TIME_LIMIT):
             break  # (a subproblem is a relaxation of the full SDP: when it is infeasible, so is that)
@@ -186,6 +229,8 @@ def _solve_rows(data: SDPData, lay: FastLayout, use_cg: bool, tol: float, feas_t
         grown = violated_rows(t_values, s_values, lay.S_rhs, float(s), t_index, s_index, rounds, lay.m,
                               feas_margin)
         if grown is None:
+            if memory is not None and status == _CONVERGED:
+                memory.remember(data, *active_rows(y[:F.shape[0]], t_index, s_index))
             break
         t_index, s_index = grown
     return status, total_iterations, rounds, gave_up, F, t_index, s_index, U, y, s
@@ -229,7 +274,8 @@ def _outcome(status: int, max_iter: int, iterations: int) -> tuple[SDPStatus, st
 
 
 def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter: int = 60,
-          constraint_generation: bool | None = None, deadline: float | None = None) -> SDPSolution:
+          constraint_generation: bool | None = None, deadline: float | None = None,
+          memory: WorkingSetMemory | None = None) -> SDPSolution:
     """Solve the relaxation (14) by the dense HKM predictor-corrector method (see the package docstring).
 
     Parameters
@@ -250,6 +296,11 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
     deadline
         A ``time.perf_counter()`` value, or None: past it the iteration stops and the status is
         ``TIME_LIMIT``, with the best iterate and its certified bound (if the certificate holds).
+    memory
+        A :class:`WorkingSetMemory` (one per closed loop), or None: with constraint generation the
+        first working set is then the rows active at the last converged solve of the same shape
+        (where there was one), and this solve's active rows are remembered.  The result is that
+        of the full SDP either way (within the tolerance: the iterates differ).
 
     Returns
     -------
@@ -258,6 +309,8 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
         ``iterations`` counts the iterations of all subproblems; ``message`` reports the rounds.
     """
     _check_options(tol, feas_tol, max_iter, constraint_generation, deadline)
+    if memory is not None and not isinstance(memory, WorkingSetMemory):
+        raise SettingsError(f"expected a WorkingSetMemory or None, got {type(memory).__name__}", field="memory")
     start = time.perf_counter()
     lay = layout(data)
     K, L, J = lay.K, lay.L, lay.J
@@ -266,7 +319,7 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
     use_cg = bool(use_cg) and lay.n_full > 1
     stop_at = math.inf if deadline is None else float(deadline)
     status, total_iterations, rounds, gave_up, F, t_index, s_index, U, y, s = _solve_rows(
-        data, lay, use_cg, float(tol), float(feas_tol), int(max_iter), stop_at)
+        data, lay, use_cg, float(tol), float(feas_tol), int(max_iter), stop_at, memory)
 
     finite = bool(np.all(np.isfinite(U)) and np.all(np.isfinite(y)))
     if status == _INFEASIBLE or (status not in (_CONVERGED, _TIME_LIMIT, _UNBOUNDED) and (

@@ -13,7 +13,8 @@ import numpy as np
 
 from ..sdp import SDPData
 
-__all__ = ["initial_working_set", "violated_rows", "CG_INITIAL", "CG_PER_ROUND"]
+__all__ = ["initial_working_set", "violated_rows", "WorkingSetMemory", "hinted_working_set", "active_rows",
+           "CG_INITIAL", "CG_PER_ROUND"]
 
 CG_INITIAL = 0.25  # the first working set: this fraction of n + 1 rows of each kind (at least 4)
 CG_PER_ROUND = 0.25  # rows added per round: this fraction of n + 1 (at least 4), doubled after round 3
@@ -91,3 +92,59 @@ def violated_rows(t_values: np.ndarray, s_values: np.ndarray, S_rhs: np.ndarray,
     if s_new.size > per_round:
         s_new = s_new[np.argsort((s_values - S_rhs)[s_new])[:per_round]]
     return np.union1d(t_index, t_new), np.union1d(s_index, s_new)
+
+
+class WorkingSetMemory:
+    """The rows active at the last solve of each problem shape, to start the next working set there.
+
+    In a closed loop consecutive relaxations have the same shape and mostly the same active
+    rows, so the working set that starts from them is usually complete after one subproblem
+    (measured on the bank of four models with ``T_b = T_f = 20``: 2.4 rounds a solve from the
+    cold guess of :func:`initial_working_set`).  A hint is only a starting point: rows are still
+    added until none is violated, so the solution is that of the full SDP either way, and the
+    hint of another shape is never used.  One memory per closed loop (it is not thread-safe).
+    """
+
+    def __init__(self) -> None:
+        self._rows: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+    @staticmethod
+    def _key(data: SDPData) -> tuple[int, int, int]:
+        return data.size, data.K, data.L
+
+    def hint(self, data: SDPData) -> tuple[np.ndarray, np.ndarray] | None:
+        """The active rows (terms, separation rows) remembered for the shape of ``data``, or None."""
+        return self._rows.get(self._key(data))
+
+    def remember(self, data: SDPData, t_active: np.ndarray, s_active: np.ndarray) -> None:
+        """Keep ``t_active`` and ``s_active`` (sorted indices into the terms and the separation rows)."""
+        if len(self._rows) >= 8 and self._key(data) not in self._rows:
+            self._rows.clear()
+        self._rows[self._key(data)] = (np.array(t_active, dtype=np.int64), np.array(s_active, dtype=np.int64))
+
+    def clear(self) -> None:
+        """Forget every shape (e.g. when the closed loop restarts)."""
+        self._rows.clear()
+
+
+def hinted_working_set(data: SDPData, memory: WorkingSetMemory | None) -> tuple[np.ndarray, np.ndarray]:
+    """The first working set: the remembered active rows of this shape (at least one row), else
+    :func:`initial_working_set`."""
+    hint = None if memory is None else memory.hint(data)
+    if hint is None or hint[0].size + hint[1].size == 0:
+        return initial_working_set(data)
+    t_index, s_index = hint
+    if data.K and not t_index.size:  # the epigraph needs at least one term
+        t_index = initial_working_set(data)[0]
+    return t_index, s_index
+
+
+def active_rows(y: np.ndarray, t_index: np.ndarray, s_index: np.ndarray,
+                rel: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of the working set whose multipliers (``y`` of the kernel, terms then separation
+    rows) exceed ``rel`` times the largest of their kind."""
+    kt = t_index.size
+    mu, eta = y[:kt], y[kt:kt + s_index.size]
+    t_active = t_index[mu > rel * mu.max()] if kt else t_index
+    s_active = s_index[eta > rel * eta.max()] if s_index.size else s_index
+    return t_active, s_active

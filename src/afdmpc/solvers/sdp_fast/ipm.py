@@ -28,11 +28,12 @@ from .clock import now
 from .linalg import REASSOCIATE, _chol_solve, _cholesky, _lower_inverse, _max_step_chol, _max_step_vec
 from .operators import _apply_A, _apply_At, _low_values, _schur, _solve_bordered, _sym_step
 
-__all__ = ["ipm", "CONVERGED", "MAX_ITER", "INFEASIBLE", "UNBOUNDED", "STALLED", "FAILED", "FAILED_SCHUR",
+__all__ = ["ipm", "ipm_resumable", "CHECKPOINT", "CONVERGED", "MAX_ITER", "INFEASIBLE", "UNBOUNDED", "STALLED", "FAILED", "FAILED_SCHUR",
            "TIME_LIMIT"]
 
 # status codes of the compiled kernel
 CONVERGED, MAX_ITER, INFEASIBLE, UNBOUNDED, STALLED, FAILED, FAILED_SCHUR, TIME_LIMIT = 0, 1, 2, 3, 4, 5, 6, 7
+CHECKPOINT = 8  # (ipm_resumable only) the check tolerance was reached: resume from the returned state
 _CONTINUE = -1
 
 # step lengths are bracketed by Cholesky tests of X + a dX to these relative widths (lower end)
@@ -48,8 +49,9 @@ Work = namedtuple("Work", [
     "dUa", "dZa", "VtYV", "sw_trial", "sw_factor", "Pu", "Qz", "WU", "Pz", "VXV", "Ysm", "YV", "VX",
     "B1", "B2", "Gt", "Mff", "FQ", "colsum", "M", "LM", "LMt", "AU", "rp", "AG", "AdU", "AZiRdU",
     "rhs", "cw", "ddy", "x1", "x2", "res", "dy", "dw", "dwa", "dya"])
-# entries of Iterate.best: merit, s, iteration and the smallest primal residual so far
-_B_MERIT, _B_S, _B_IT, _B_PINF = 0, 1, 2, 3
+# entries of Iterate.best: merit, s, iteration and the smallest primal residual so far, then
+# the six entries of the best iterate's info (pobj, dobj, gap, residuals, mu)
+_B_MERIT, _B_S, _B_IT, _B_PINF, _B_INFO = 0, 1, 2, 3, 4
 
 
 @njit(cache=True)
@@ -121,7 +123,7 @@ def _start(P, trace_scale):
         for i in range(ny):
             if P.fs[i] != 0.0:
                 y[i] = 1.0 / n_K
-    best = np.array([np.inf, 0.0, 0.0, np.inf])
+    best = np.array([np.inf, 0.0, 0.0, np.inf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     return Iterate(U, Z, w, y, np.zeros(1), U.copy(), y.copy(), best)
 
 
@@ -424,23 +426,18 @@ def _newton_step(P, X, W, mu, rs, rel_gap, norm_rd, fx2):
 
 
 @njit(cache=True, fastmath=REASSOCIATE)
-def ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s,
-        gap_tol, feas_tol, max_iter, trace_scale, deadline):
-    """Infeasible-start HKM predictor-corrector; returns the best iterate seen (package docstring).
+def _iterate(P, X, W, info, it0, gap_tol, feas_tol, max_iter, trace_scale, deadline, check_tol):
+    """Iterations ``it0, it0 + 1, ...`` from the iterate ``X``; returns ``(status, last iteration)``.
 
-    ``deadline`` is a ``time.perf_counter()`` value (``inf`` for none), checked before every
-    iteration after the first.  Returns ``(status, iterations, best iteration, U, y, s, info)``
-    with ``info = (pobj, dobj, relative gap, primal and dual residuals, mu)`` of the best iterate.
-    """
-    P = _rows(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s)
-    m, nf, nv, ny = C.shape[0], F.shape[0], V.shape[0], P.b.shape[0]
-    W = _workspace(m, nf, nv, ny)
-    X = _start(P, trace_scale)
+    ``check_tol > 0``: stop with ``CHECKPOINT`` (before the stop test would continue) at the first
+    iterate whose relative gap is at most ``check_tol`` and whose residuals are at most
+    ``max(feas_tol, check_tol)``; the iterate is left as it was, so that resuming from it at the
+    same iteration continues exactly as if there had been no stop."""
     timed = deadline < np.inf
-    info = np.zeros(6)
     status = MAX_ITER
-    it = 0
-    for it in range(1, max_iter + 1):
+    it = it0
+    check_feas = max(feas_tol, check_tol)
+    for it in range(it0, max_iter + 1):
         if timed and it > 1 and now() >= deadline:
             status = TIME_LIMIT
             break
@@ -454,6 +451,9 @@ def ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slac
         if stop != _CONTINUE:
             status = stop
             break
+        if check_tol > 0.0 and rel_gap <= check_tol and max(pinf, dinf) <= check_feas:
+            status = CHECKPOINT
+            break
         ok, fx2 = _factor_schur(P, X, W)
         if not ok:
             status = FAILED_SCHUR
@@ -463,10 +463,51 @@ def ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slac
         if ap < 1e-10 and ad < 1e-10:
             status = STALLED
             break
-    best_merit, best_it = X.best[_B_MERIT], int(X.best[_B_IT])
-    if status == STALLED or status == MAX_ITER or status == FAILED_SCHUR or status == FAILED:
-        if best_merit <= 1.0:
-            status = CONVERGED
-        elif status == FAILED and best_it > 0:
-            status = STALLED  # a factorisation failed late: the best iterate is still usable
-    return status, it, best_it, X.best_U, X.best_y, X.best[_B_S], info
+    if status != CHECKPOINT:
+        best_merit, best_it = X.best[_B_MERIT], int(X.best[_B_IT])
+        if status == STALLED or status == MAX_ITER or status == FAILED_SCHUR or status == FAILED:
+            if best_merit <= 1.0:
+                status = CONVERGED
+            elif status == FAILED and best_it > 0:
+                status = STALLED  # a factorisation failed late: the best iterate is still usable
+    return status, it
+
+
+@njit(cache=True, fastmath=REASSOCIATE)
+def ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s,
+        gap_tol, feas_tol, max_iter, trace_scale, deadline):
+    """Infeasible-start HKM predictor-corrector; returns the best iterate seen (package docstring).
+
+    ``deadline`` is a ``time.perf_counter()`` value (``inf`` for none), checked before every
+    iteration after the first.  Returns ``(status, iterations, best iteration, U, y, s, info)``
+    with ``info = (pobj, dobj, relative gap, primal and dual residuals, mu)`` of the best iterate.
+    """
+    P = _rows(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s)
+    m, nf, nv, ny = C.shape[0], F.shape[0], V.shape[0], P.b.shape[0]
+    W = _workspace(m, nf, nv, ny)
+    X = _start(P, trace_scale)
+    info = np.zeros(6)
+    status, it = _iterate(P, X, W, info, 1, gap_tol, feas_tol, max_iter, trace_scale, deadline, 0.0)
+    return status, it, int(X.best[_B_IT]), X.best_U, X.best_y, X.best[_B_S], info
+
+
+@njit(cache=True, fastmath=REASSOCIATE)
+def ipm_resumable(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s,
+                  gap_tol, feas_tol, max_iter, trace_scale, deadline, check_tol, state, it0):
+    """:func:`ipm` with a checkpoint (see :func:`_iterate`), started cold (``it0 = 0``) or resumed.
+
+    ``state`` is the :data:`Iterate` a ``CHECKPOINT`` returned (any :data:`Iterate` of the
+    right shapes when ``it0 = 0``: it is then ignored) and ``it0`` the iteration it stopped at.
+    Returns ``(status, iterations, best iteration, U, y, s, info, state)``; ``info`` is the
+    best iterate's, written into ``state`` too (the last entries of ``state.best``)."""
+    P = _rows(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s)
+    m, nf, nv, ny = C.shape[0], F.shape[0], V.shape[0], P.b.shape[0]
+    W = _workspace(m, nf, nv, ny)
+    if it0 <= 0:
+        X = _start(P, trace_scale)
+        it0 = 1
+    else:
+        X = state
+    info = X.best[_B_INFO:]
+    status, it = _iterate(P, X, W, info, it0, gap_tol, feas_tol, max_iter, trace_scale, deadline, check_tol)
+    return status, it, int(X.best[_B_IT]), X.best_U, X.best_y, X.best[_B_S], info.copy(), X
