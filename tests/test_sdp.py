@@ -588,3 +588,56 @@ def test_trace_direction_is_lazy_and_memoised_per_bounds():
 
 def test_warm_up_compiles_both_paths():
     sdp_fast.warm_up()  # must not raise; compiles the constraint-generation path as well
+
+
+# -- constraint generation: the checkpoint and the memory of active rows ------------------------------
+def _kernel_args(data, lay):
+    F, F_rhs, F_s = lay.full_rows()
+    return F, F_rhs, F_s, sdp_fast._trace_scale(data)
+
+
+def test_resumed_kernel_continues_exactly_where_it_stopped():
+    """ipm_resumable stopped at the checkpoint and resumed gives the very iterates of one run."""
+    from afdmpc.solvers.sdp_fast import ipm as kernel
+
+    rng = np.random.default_rng(70)
+    data = relax(example_problem(rng, 10, 10, 3))
+    lay = sdp_fast.layout(data)
+    F, F_rhs, F_s, scale = _kernel_args(data, lay)
+    straight = sdp_fast._run_kernel(data, lay, F, F_rhs, F_s, 1e-9, 1e-8, 60, scale)
+    no_stop = sdp_fast._run_resumable(lay, F, F_rhs, F_s, 1e-9, 1e-8, 60, scale, math.inf, 0.0, None, 0)
+    first = sdp_fast._run_resumable(lay, F, F_rhs, F_s, 1e-9, 1e-8, 60, scale, math.inf, 1e-3, None, 0)
+    assert first[0] == kernel.CHECKPOINT and 1 < first[1] < straight[1]
+    assert first[6][2] > 1e-9  # stopped well before the tolerance
+    resumed = sdp_fast._run_resumable(lay, F, F_rhs, F_s, 1e-9, 1e-8, 60, scale, math.inf, 0.0, first[7], first[1])
+    for other in (no_stop, resumed):
+        assert other[:3] == straight[:3]  # status, iterations, best iteration
+        assert np.array_equal(other[3], straight[3]) and np.array_equal(other[4], straight[4])
+        assert other[5] == straight[5] and np.array_equal(other[6], straight[6])
+
+
+def test_memory_of_active_rows_starts_the_next_working_set():
+    """A closed loop of similar relaxations: with the memory the bound is the same, the first
+    working set is the rows active at the previous solve, and another shape does not use it."""
+    rng = np.random.default_rng(71)
+    memory = sdp_fast.WorkingSetMemory()
+    problems = [example_problem(np.random.default_rng(72 + k), 10, 10, 4) for k in range(4)]
+    for k, problem in enumerate(problems):
+        data = relax(problem)
+        hint = memory.hint(data)
+        assert (hint is None) == (k == 0)
+        remembered = solve_sdp(data, "fast", memory=memory)
+        plain = solve_sdp(data, "fast")
+        assert "constraint generation" in remembered.message
+        assert remembered.status in (SDPStatus.OPTIMAL, SDPStatus.INACCURATE), remembered.message
+        assert relative(remembered.lower_bound, plain.lower_bound) < REL_TOL
+        _objective_bound_checks(problem, remembered, rng)
+        if remembered.status is SDPStatus.OPTIMAL:
+            t_active, _ = memory.hint(data)
+            assert t_active.size and np.all(remembered.mu[t_active] > 0.0)
+    other = relax(example_problem(rng, 10, 10, 3))  # another number of terms: no hint
+    assert memory.hint(other) is None
+    memory.clear()
+    assert memory.hint(relax(problems[0])) is None
+    with pytest.raises(SettingsError, match="^memory"):
+        solve_sdp(other, "fast", memory={})

@@ -48,8 +48,9 @@ from .problem import (
 from .randomization import CLIP_TOL, LineData, objective_value, randomize, violation_value
 from .refine import Refiner, RefineStatus
 from .sdp import SDPSolution, SDPStatus, relax, solve_sdp
+from .sdp_fast.generation import WorkingSetMemory
 
-__all__ = ["solve_discrimination", "SolverSettings", "warm_up", "METHODS", "OPTIMALITY_GAP",
+__all__ = ["solve_discrimination", "SolverSettings", "WorkingSetMemory", "warm_up", "METHODS", "OPTIMALITY_GAP",
            "FEASIBILITY_TOL", "BOUND_TOL"]
 
 METHODS = tuple(m.value for m in SolveMethod)
@@ -177,7 +178,7 @@ def _generator(rng: object, settings: SolverSettings) -> np.random.Generator:
 
 def solve_discrimination(problem: DiscriminationProblem, settings: SolverSettings | None = None,
                          rng: np.random.Generator | None = None, *, deadline: float | None = None,
-                         **overrides: Any) -> DiscriminationResult:
+                         memory: WorkingSetMemory | None = None, **overrides: Any) -> DiscriminationResult:
     """Solve the discrimination problem (the common form of eqs. (11)-(13)); see the module docstring.
 
     Parameters
@@ -197,6 +198,11 @@ def solve_discrimination(problem: DiscriminationProblem, settings: SolverSetting
         when the relaxation itself was cut).  None: no deadline.  The settings'
         ``time_budget_ms`` is another, softer limit, counted from the start of the call, on the
         draws and the refinement only (at least one chunk of draws runs).
+    memory
+        A :class:`~afdmpc.solvers.sdp_fast.WorkingSetMemory` kept across the calls of one closed
+        loop, or None: the fast SDP solver's constraint generation then starts from the rows
+        active at the previous relaxation of the same shape (fewer rows and rounds on the large
+        banks; the bound is the relaxation's either way, within its tolerance).
     **overrides
         Fields of :class:`~afdmpc.settings.SolverSettings` that replace those of ``settings``:
         ``solve_discrimination(problem, method="refined", n_draws=50, seed=0)``.
@@ -228,18 +234,22 @@ def solve_discrimination(problem: DiscriminationProblem, settings: SolverSetting
         raise SettingsError(f"expected a DiscriminationProblem, got {type(problem).__name__}", field="problem")
     if deadline is not None:
         deadline = number_setting("deadline", deadline)  # a number (an int beyond a float: refused)
+    if memory is not None and not isinstance(memory, WorkingSetMemory):
+        raise SettingsError(f"expected a WorkingSetMemory or None, got {type(memory).__name__}", field="memory")
     if s.method is SolveMethod.GLOBAL:
         return _solve_global(problem, s, deadline, t_start)
     check_draws(s.n_draws, problem.n)
-    return _Solve(problem, s, _generator(rng, s), deadline, t_start).run()
+    return _Solve(problem, s, _generator(rng, s), deadline, t_start, memory).run()
 
 
 class _Solve:
     """One call of :func:`solve_discrimination` by relaxation (14), Algorithm 1 and refinement."""
 
     def __init__(self, problem: DiscriminationProblem, settings: SolverSettings,
-                 rng: np.random.Generator, deadline: float | None, t_start: float) -> None:
+                 rng: np.random.Generator, deadline: float | None, t_start: float,
+                 memory: WorkingSetMemory | None = None) -> None:
         self.problem = problem
+        self.memory = memory
         self.s = settings
         self.rng = rng
         self.deadline = deadline  # the hard one: everything stops there
@@ -303,7 +313,10 @@ class _Solve:
     def _relaxation(self) -> SDPSolution:
         s = self.s
         data = relax(self.problem, tighten=s.tighten)
-        sol = solve_sdp(data, s.sdp_solver.value, deadline=self.deadline)
+        options: dict[str, Any] = {}
+        if self.memory is not None and s.sdp_solver is SDPSolver.FAST:
+            options["memory"] = self.memory
+        sol = solve_sdp(data, s.sdp_solver.value, deadline=self.deadline, **options)
         used = s.sdp_solver.value
         fallback = s.sdp_fallback
         if fallback is s.sdp_solver:
