@@ -18,6 +18,13 @@ Three tables, all on the paper's example extended to a bank of ``N`` pitch actua
    median and 99th percentile of the step in ms, and the median of the discrimination solve.
 3. The number of draws of Algorithm 1: the whole step at ``N = 2, T = 10`` and ``N = 4, T = 20``
    for 10, 50 and 200 draws (the SDP does not depend on them).
+4. Where the step goes: median, 99th percentile and maximum of the discrimination solve's parts
+   (relaxation, randomisation, refinement; ``SolveTimings``) in one closed-loop run per size,
+   without and with a :class:`~afdmpc.solvers.sdp_fast.WorkingSetMemory` kept across the steps.
+
+Table 1 has a row ``fast-memory``: the same problems solved in their closed-loop order with one
+:class:`~afdmpc.solvers.sdp_fast.WorkingSetMemory` (the working sets of constraint generation start
+from the rows active at the previous step).
 
 The default sweep is ``N = 2, 3, 4, 6, 8`` at ``T = 10``, ``T = 10, 20, 40`` at ``N = 2``, and
 ``N = 4, T = 20`` (the target of issue 4); it takes a few minutes.  ``--large`` adds
@@ -46,6 +53,7 @@ from afdmpc.controller import Controller  # noqa: E402
 from afdmpc.simulation import simulate  # noqa: E402
 from afdmpc.solvers.discrimination_solver import solve_discrimination  # noqa: E402
 from afdmpc.solvers.sdp import relax, solve_sdp  # noqa: E402
+from afdmpc.solvers.sdp_fast import WorkingSetMemory  # noqa: E402
 
 DEFAULT_SIZES = [(2, 10), (3, 10), (4, 10), (6, 10), (8, 10), (2, 20), (2, 40), (4, 20)]
 LARGE_SIZES = [(6, 20), (8, 20), (4, 40), (6, 40), (8, 40)]
@@ -70,10 +78,12 @@ def recorded_problems(N: int, T: int, steps: int, seed: int = 0) -> list:
     return captured
 
 
-def _time_solver(problems, solver: str, **options):
+def _time_solver(problems, solver: str, memory: bool = False, **options):
     solve_sdp(relax(problems[0]), solver, **options)  # compilation and imports outside the timing
     times, iterations, values, rounds = [], [], [], []
     statuses: dict[str, int] = {}
+    if memory:
+        options["memory"] = WorkingSetMemory()  # one closed loop: the problems in their order
     for problem in problems:
         start = time.perf_counter()
         sol = solve_sdp(relax(problem), solver, **options)
@@ -95,6 +105,8 @@ def sdp_row(N: int, T: int, steps: int, whole: bool, clarabel: bool) -> dict:
     row = {"N": N, "T": T, "n": problems[0].n, "K": K, "solves": len(problems)}
     fast = _time_solver(problems, "fast")
     row["fast"] = fast
+    if fast["rounds"]:
+        row["fast-memory"] = _time_solver(problems, "fast", memory=True)
     if whole and K <= REFERENCE_LIMIT_ROWS:
         row["fast-whole"] = _time_solver(problems, "fast", constraint_generation=False)
     if clarabel and K <= REFERENCE_LIMIT_ROWS and problems[0].n <= CLARABEL_LIMIT_N:
@@ -113,7 +125,7 @@ def print_sdp_table(rows: list[dict]) -> None:
     print(head)
     print("-" * len(head))
     for row in rows:
-        for name in ("fast", "fast-whole", "clarabel"):
+        for name in ("fast", "fast-memory", "fast-whole", "clarabel"):
             if name not in row:
                 continue
             r = row[name]
@@ -149,6 +161,37 @@ def print_step_table(title: str, rows: list[dict]) -> None:
         print(f"{r['N']:>2} {r['window']:>3} {r['n_draws']:>5} {r['fast_steps']:>5} "
               f"{r['fast_median_ms']:11.3f} {r['fast_p99_ms']:9.3f} {r['fast_solve_median_ms']:12.3f}")
     print("(ms per control step: identification, problem data, relaxation, randomisation, refinement)")
+
+
+PARTS = ("sdp", "randomization", "refine")
+
+
+def split_row(N: int, T: int, steps: int, memory: bool, seed: int = 0) -> dict:
+    """The parts of the discrimination solve (ms) over one closed-loop run of the bank case."""
+    scenario = bank_scenario(N, T, T, steps=steps, noise=0.005)
+    simulate(scenario, steps=15, seed=seed + 1000)  # compilation and caches outside the timing
+    shared = WorkingSetMemory() if memory else None
+    parts: dict[str, list[float]] = {name: [] for name in (*PARTS, "total")}
+
+    def recording(problem, **kw):
+        res = solve_discrimination(problem, memory=shared, **kw)
+        for name in parts:
+            parts[name].append(float(getattr(res.timings, name) or 0.0))
+        return res
+
+    simulate(scenario, controller=Controller(scenario.bank, scenario.controller, solve_fn=recording), seed=seed)
+    return {"N": N, "T": T, "memory": memory, **{name: np.array(v) for name, v in parts.items()}}
+
+
+def print_split_table(rows: list[dict]) -> None:
+    print("Table 4: the parts of the discrimination solve in a closed-loop run (ms: median / p99 / max)")
+    head = f"{'N':>2} {'T':>3} {'memory':>6} " + " ".join(f"{name:>22}" for name in (*PARTS, "total"))
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        cells = " ".join(f"{np.median(r[k]):6.2f} /{np.percentile(r[k], 99):7.2f} /{np.max(r[k]):7.2f}"
+                         for k in (*PARTS, "total"))
+        print(f"{r['N']:>2} {r['T']:>3} {'yes' if r['memory'] else 'no':>6} {cells}")
 
 
 def main(argv=None) -> None:
@@ -193,8 +236,14 @@ def main(argv=None) -> None:
         print_step_table("Table 2: the whole control step against N and T (50 draws)", steps)
         print()
         print_step_table("Table 3: the whole control step against the number of draws", draws)
+        splits = [split_row(N, T, args.steps, memory) for N, T in sizes for memory in (False, True)]
+        print()
+        print_split_table(splits)
         out["step"] = steps
         out["draws"] = draws
+        out["parts"] = [{"N": r["N"], "T": r["T"], "memory": r["memory"],
+                         **{k: {"median_ms": float(np.median(r[k])), "p99_ms": float(np.percentile(r[k], 99)),
+                                "max_ms": float(np.max(r[k]))} for k in (*PARTS, "total")}} for r in splits]
     if args.json:
         with open(args.json, "w") as handle:
             json.dump(out, handle, indent=2)
