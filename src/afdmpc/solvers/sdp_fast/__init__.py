@@ -38,7 +38,14 @@ checks every row at its solution and adds the violated ones, until none is viola
 subproblem's optimum that is feasible for the full problem is optimal for it, and the
 subproblem's multipliers with ``mu_k = 0`` for the omitted rows are dual feasible for the full
 problem, so the value and the certified bound are those of the full SDP; the certificate and
-the primal residual are always computed against the full data.
+the primal residual are always computed against the full data.  A subproblem is checked early,
+at a relative gap of :data:`CG_CHECK_GAPS` (a checkpoint of :func:`.ipm.ipm_resumable`): rows
+violated there start the next subproblem at once (from the checkpoint's iterate, moved
+:data:`CG_RESTART_BLEND` of the way to the cold start), and otherwise it is resumed where it
+stopped, on the same iterates as without the stop (a bank of four models with
+``T_b = T_f = 20``: 42 to 29 iterations a solve, mean).  ``solve(data, memory=WorkingSetMemory())`` (one memory per
+closed loop) starts the first working set from the rows active at the previous solve of the
+same shape: fewer rows in the subproblems (the same bank: 3.9 to 2.9 ms a solve, median).
 
 Accuracy: near the end ``Z^{-1}`` is huge and round-off makes ``A(dU)`` drift from what the
 Schur system promised; each corrector step is therefore refined once against the residual of its
@@ -91,11 +98,11 @@ from ..sdp import (
 )
 from . import ipm as _ipm_module
 from .certificate import _certificate, _primal_check, _row_values
-from .generation import WorkingSetMemory, active_rows, hinted_working_set, initial_working_set, violated_rows
+from .generation import WorkingSetMemory, active_rows, hinted_working_set, violated_rows
 from .layout import FastLayout, _trace_scale, layout
 
-__all__ = ["solve", "warm_up", "warm_up_step_kernels", "FastLayout", "layout", "CG_MIN_ROWS", "CG_CHECK_GAP",
-           "WorkingSetMemory"]
+__all__ = ["solve", "warm_up", "warm_up_step_kernels", "FastLayout", "layout", "CG_MIN_ROWS", "CG_CHECK_GAPS",
+           "CG_RESTART_BLEND", "WorkingSetMemory"]
 
 # names kept for callers of the former single module (tests, benchmarks)
 _ipm = _ipm_module.ipm
@@ -109,8 +116,12 @@ _STALLED, _FAILED, _FAILED_SCHUR, _TIME_LIMIT = (_ipm_module.STALLED, _ipm_modul
 # two or three solves of a part (measured: 0.37 against 0.42 ms at the paper's K = 10, n = 10)
 CG_MIN_ROWS = 24
 _CG_MAX_ROUNDS = 20
-#: Relative gap at which a subproblem of constraint generation is first checked for violated rows.
-CG_CHECK_GAP = 3e-3
+#: Relative gaps at which a subproblem of constraint generation is checked for violated rows
+#: before it is solved to the tolerance (decreasing).
+CG_CHECK_GAPS: tuple[float, ...] = (3e-3,)
+#: The next subproblem after a checkpoint starts from its iterate moved this fraction of the way
+#: to the cold start (1: cold).
+CG_RESTART_BLEND = 0.2
 
 
 def _check_options(tol, feas_tol, max_iter, constraint_generation, deadline) -> None:
@@ -174,12 +185,53 @@ def _run_resumable(lay: FastLayout, F, F_rhs, F_s, tol, feas_tol, max_iter, trac
                                          float(check_tol), state, int(it0))
 
 
+def _restart_state(lay: FastLayout, state, old: tuple[np.ndarray, np.ndarray], new: tuple[np.ndarray, np.ndarray],
+                   t_values: np.ndarray, s_values: np.ndarray, trace_scale: float):
+    """The start of the next subproblem from the checkpoint ``state`` of the last one.
+
+    The rows kept keep their slacks and multipliers; an added row gets the slack it has at the
+    checkpoint (at least ``sqrt(mu)``: it is violated there) and the multiplier ``mu / w``; then
+    the point is moved :data:`CG_RESTART_BLEND` of the way to the cold start of :func:`.ipm._start`
+    (interior, and better centred than the checkpoint's iterate for the new rows)."""
+    m, nl = lay.m, lay.n_low
+    (t_old, s_old), (t_new, s_new) = old, new
+    nf_old, k_new = t_old.size + s_old.size, t_new.size
+    nf_new = k_new + s_new.size
+    slack_old = np.concatenate([np.ones(nf_old), lay.low_slack])
+    mu = (float(np.sum(state.U * state.Z)) + float(np.dot(slack_old * state.w, state.y))) / (m + slack_old.sum())
+    s0 = float(state.s[0])
+    w = np.empty(nf_new + nl)
+    w[:k_new] = t_values[t_new] - s0
+    w[k_new:nf_new] = s_values[s_new] - lay.S_rhs[s_new]
+    np.maximum(w[:nf_new], math.sqrt(max(mu, 0.0)), out=w[:nf_new])
+    y = np.empty(nf_new + nl)
+    y[:nf_new] = mu / w[:nf_new]
+    kept = np.concatenate([np.searchsorted(t_new, t_old), k_new + np.searchsorted(s_new, s_old)])
+    w[kept] = state.w[:nf_old]
+    y[kept] = state.y[:nf_old]
+    w[nf_new:] = state.w[nf_old:]
+    y[nf_new:] = state.y[nf_old:]
+    slack = np.concatenate([np.ones(nf_new), lay.low_slack])
+    y_cold = slack.copy()
+    if lay.use_s:
+        y_cold[:k_new] = 1.0 / k_new
+    b = CG_RESTART_BLEND
+    normC = math.sqrt(float(np.sum(lay.C * lay.C)))
+    eye = np.eye(m)
+    best = np.zeros(10)
+    best[0] = best[3] = np.inf
+    U = (1.0 - b) * state.U + (b * trace_scale) * eye
+    Z = (1.0 - b) * state.Z + (b * (1.0 + normC)) * eye
+    return _ipm_module.Iterate(U, Z, (1.0 - b) * w + b * slack, (1.0 - b) * y + b * y_cold, state.s.copy(),
+                               np.empty((m, m)), np.empty(nf_new + nl), best)
+
+
 def _solve_rows(data: SDPData, lay: FastLayout, use_cg: bool, tol: float, feas_tol: float, max_iter: int,
                 deadline: float, memory: WorkingSetMemory | None = None):
     """The kernel on the whole SDP, or constraint generation over working sets of its full rows.
 
-    With constraint generation each subproblem stops once at the checkpoint (relative gap
-    :data:`CG_CHECK_GAP`): when rows left out are violated there, the next working set is
+    With constraint generation each subproblem stops at the checkpoints (relative gaps
+    :data:`CG_CHECK_GAPS`): when rows left out are violated there, the next working set is
     solved at once; otherwise the subproblem is resumed where it stopped (the same iterates as
     without the stop) and its solution checked again.
 
@@ -191,6 +243,7 @@ def _solve_rows(data: SDPData, lay: FastLayout, use_cg: bool, tol: float, feas_t
     total_iterations = rounds = 0
     gave_up = False
     feas_margin = max(feas_tol, 1e-3 * tol)
+    state = None  # the start of the next subproblem when it follows a checkpoint (else cold)
     while True:
         rounds += 1
         F, F_rhs, F_s = lay.full_rows(t_index, s_index)
@@ -198,21 +251,29 @@ def _solve_rows(data: SDPData, lay: FastLayout, use_cg: bool, tol: float, feas_t
             status, iterations, _best, U, y, s, _info = _run_kernel(data, lay, F, F_rhs, F_s, tol, feas_tol,
                                                                     max_iter, trace_scale, deadline)
         else:
-            status, iterations, _best, U, y, s, _info, state = _run_resumable(
-                lay, F, F_rhs, F_s, tol, feas_tol, max_iter, trace_scale, deadline, CG_CHECK_GAP, None, 0)
-            if status == _ipm_module.CHECKPOINT:
+            it0, grown = (1, None) if state is not None else (0, None)
+            for check in (*CG_CHECK_GAPS, 0.0):
+                status, iterations, _best, U, y, s, _info, state = _run_resumable(
+                    lay, F, F_rhs, F_s, tol, feas_tol, max_iter, trace_scale, deadline, check, state, it0)
+                if status != _ipm_module.CHECKPOINT:
+                    break
                 _row_values(lay.T, lay.S, state.U, t_values, s_values)
                 grown = violated_rows(t_values, s_values, lay.S_rhs, float(state.s[0]), t_index, s_index, rounds,
                                       lay.m, feas_margin)
                 if grown is not None and rounds < _CG_MAX_ROUNDS:
-                    total_iterations += iterations
-                    if time.perf_counter() >= deadline:
-                        status = _TIME_LIMIT  # with the best iterate of this subproblem
-                        break
-                    t_index, s_index = grown
-                    continue
-                status, iterations, _best, U, y, s, _info, state = _run_resumable(
-                    lay, F, F_rhs, F_s, tol, feas_tol, max_iter, trace_scale, deadline, 0.0, state, iterations)
+                    break
+                grown, it0 = None, iterations
+            if grown is not None:
+                total_iterations += iterations
+                if time.perf_counter() >= deadline:
+                    status = _TIME_LIMIT  # with the best iterate of this subproblem
+                    break
+                if CG_RESTART_BLEND < 1.0:
+                    state = _restart_state(lay, state, (t_index, s_index), grown, t_values, s_values, trace_scale)
+                else:
+                    state = None
+                t_index, s_index = grown
+                continue
         total_iterations += iterations
         if t_index is None or s_index is None or status in (_INFEASIBLE, _TIME_LIMIT):
             break  # (a subproblem is a relaxation of the full SDP: when it is infeasible, so is that)
@@ -225,6 +286,7 @@ def _solve_rows(data: SDPData, lay: FastLayout, use_cg: bool, tol: float, feas_t
             t_index = s_index = None  # give up on the working set: one solve of the whole SDP
             gave_up = True
             continue
+        state = None  # after a solve to the tolerance the next subproblem starts cold
         _row_values(lay.T, lay.S, U, t_values, s_values)
         grown = violated_rows(t_values, s_values, lay.S_rhs, float(s), t_index, s_index, rounds, lay.m,
                               feas_margin)

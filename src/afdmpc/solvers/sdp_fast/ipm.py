@@ -12,8 +12,11 @@ state in three small typed records (numba named tuples):
 One iteration is :func:`_factor_iterate` (Cholesky factors of ``U`` and ``Z``),
 :func:`_residuals`, :func:`_stop_test`, :func:`_factor_schur`, then the predictor and the
 corrector (:func:`_direction`, :func:`_refine_direction`, :func:`_step_lengths`,
-:func:`_centring`) and :func:`_advance`.  :func:`ipm` runs them until the tolerance, a
-certificate of infeasibility, a stall, the iteration limit or the deadline.
+:func:`_centring`) and :func:`_advance`.  :func:`ipm` runs them (:func:`_iterate`) until the
+tolerance, a certificate of infeasibility, a stall, the iteration limit or the deadline.
+:func:`ipm_resumable` (constraint generation) can also stop at a checkpoint, a looser gap at
+which the driver looks for violated rows, and be resumed from the :data:`Iterate` it returned
+(exactly: the same iterates as without the stop) or started from any interior :data:`Iterate`.
 """
 
 from __future__ import annotations
@@ -28,8 +31,8 @@ from .clock import now
 from .linalg import REASSOCIATE, _chol_solve, _cholesky, _lower_inverse, _max_step_chol, _max_step_vec
 from .operators import _apply_A, _apply_At, _low_values, _schur, _solve_bordered, _sym_step
 
-__all__ = ["ipm", "ipm_resumable", "CHECKPOINT", "CONVERGED", "MAX_ITER", "INFEASIBLE", "UNBOUNDED", "STALLED", "FAILED", "FAILED_SCHUR",
-           "TIME_LIMIT"]
+__all__ = ["ipm", "ipm_resumable", "Iterate", "CHECKPOINT", "CONVERGED", "MAX_ITER", "INFEASIBLE", "UNBOUNDED",
+           "STALLED", "FAILED", "FAILED_SCHUR", "TIME_LIMIT"]
 
 # status codes of the compiled kernel
 CONVERGED, MAX_ITER, INFEASIBLE, UNBOUNDED, STALLED, FAILED, FAILED_SCHUR, TIME_LIMIT = 0, 1, 2, 3, 4, 5, 6, 7
