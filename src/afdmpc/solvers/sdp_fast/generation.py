@@ -97,10 +97,12 @@ def violated_rows(t_values: np.ndarray, s_values: np.ndarray, S_rhs: np.ndarray,
 class WorkingSetMemory:
     """The rows active at the last solve of each problem shape, to start the next working set there.
 
-    In a closed loop consecutive relaxations have the same shape and mostly the same active
-    rows, so the working set that starts from them is usually complete after one subproblem
-    (measured on the bank of four models with ``T_b = T_f = 20``: 2.4 rounds a solve from the
-    cold guess of :func:`initial_working_set`).  A hint is only a starting point: rows are still
+    In a closed loop consecutive relaxations have the same shape and overlapping active rows
+    (one to three of the terms), so a working set that starts from them is small: measured on
+    the bank of four models with ``T_b = T_f = 20``, about as many rounds as from the cold guess
+    of :func:`initial_working_set` (2.4 against 2.5: the active rows move along the window from
+    one step to the next) but fewer rows in each, 2.9 instead of 3.8 ms a solve (median).  A
+    hint is only a starting point: rows are still
     added until none is violated, so the solution is that of the full SDP either way, and the
     hint of another shape is never used.  One memory per closed loop (it is not thread-safe).
     """
