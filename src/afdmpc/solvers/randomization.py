@@ -112,14 +112,33 @@ def factor_relaxation(U: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
         raise ProblemError(f"U: expected shape ({n + 1}, {n + 1}), got {U.shape}")
     if not np.all(np.isfinite(U)):
         raise ProblemError("U: entries must be finite")
-    phi = U[:n, n].copy()
+    return _factor(U, n, EIGEN_CLIP)
+
+
+@njit(cache=True)
+def _factor(U, n, clip):
+    """The body of :func:`factor_relaxation`, compiled (numba's ``eigh`` calls the same LAPACK
+    routine as numpy's, on the lower triangle, so ``Phi`` is the same to the bit)."""
+    phi = np.empty(n)
+    for i in range(n):
+        phi[i] = U[i, n]
+    W = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            W[i, j] = U[i, j] - phi[i] * phi[j]
     # eigh reads one triangle only, so no symmetrisation is needed
-    w, V = np.linalg.eigh(U[:n, :n] - np.outer(phi, phi))
-    top = float(w[-1])
+    w, V = np.linalg.eigh(W)
+    top = w[n - 1] if n else 0.0
+    Phi = np.zeros((n, n))
     if not top > 0.0:
-        return phi, np.zeros((n, n))
-    w[w < EIGEN_CLIP * top] = 0.0
-    return phi, V * np.sqrt(w)
+        return phi, Phi
+    for j in range(n):
+        if w[j] < clip * top:
+            w[j] = 0.0
+        root = np.sqrt(w[j])
+        for i in range(n):
+            Phi[i, j] = V[i, j] * root
+    return phi, Phi
 
 
 @njit(cache=True)
@@ -224,6 +243,17 @@ class LineData:
         self.s = np.ascontiguousarray(sep.z)
         self.R_flat = np.ascontiguousarray(self.R.transpose(1, 0, 2).reshape(n, self.L * n))
         self.n = n
+        # the objective's own data, C-contiguous once (objective_value converts them per call)
+        self._objective_data = tuple(np.ascontiguousarray(a) for a in (problem.Q_J, problem.q_J, terms.M, terms.m,
+                                                                       terms.z))
+
+    def objective(self, u: np.ndarray) -> float:
+        """``f(u)``, the same as :func:`objective_value` (to the bit) without its conversions."""
+        return float(_objective(u, *self._objective_data))
+
+    def violation(self, u: np.ndarray) -> float:
+        """The largest constraint violation at ``u``, the same as :func:`violation_value`."""
+        return float(_violation(u, self.Q_c, self.q_c, self.R, self.r, self.s))
 
     def line_minimum(self, u: np.ndarray, d: np.ndarray,
                      sep_tol: float = SEPARATION_TOL) -> tuple[float, float]:
@@ -254,6 +284,40 @@ def _real_roots(c2, c1, c0):
     if qq == 0.0:
         return 0.0, np.nan
     return qq / c2, c0 / qq
+
+
+#: Relative margin of :func:`_no_root_in` (far above the rounding of the tests and of the roots).
+_ROOT_MARGIN = 1e-9
+
+
+@njit(cache=True)
+def _no_root_in(c2, c1, c0, a_lo, a_hi, span):
+    """True only when ``c2 a^2 + c1 a + c0`` has no root in ``[a_lo, a_hi]`` by a wide margin.
+
+    The quadratic has the same sign at both ends, by more than ``_ROOT_MARGIN`` times its scale
+    ``|c2| span^2 + |c1| span + |c0|`` (``span = max(|a_lo|, |a_hi|)``, finite), and no sign change
+    in between: it is monotone there (its slope has one sign at both ends, again by a margin), or
+    curved away from zero (concave above it, convex below it).  Then the roots that
+    :func:`_real_roots` would compute lie outside the interval too (their rounding is far below
+    the margin), so skipping them changes nothing; the test costs a few products where the roots
+    cost a square root and two divisions.  False (compute the roots) whenever in doubt, NaN
+    included.
+    """
+    d_lo = (c2 * a_lo + c1) * a_lo + c0
+    d_hi = (c2 * a_hi + c1) * a_hi + c0
+    margin = _ROOT_MARGIN * ((abs(c2) * span + abs(c1)) * span + abs(c0))
+    if d_lo > margin and d_hi > margin:
+        if c2 <= 0.0:  # concave or linear: above the smaller end value
+            return True
+    elif d_lo < -margin and d_hi < -margin:
+        if c2 >= 0.0:  # convex or linear: below the larger end value
+            return True
+    else:
+        return False
+    slope_margin = _ROOT_MARGIN * (2.0 * abs(c2) * span + abs(c1))
+    s_lo = 2.0 * c2 * a_lo + c1
+    s_hi = 2.0 * c2 * a_hi + c1
+    return (s_lo > slope_margin and s_hi > slope_margin) or (s_lo < -slope_margin and s_hi < -slope_margin)
 
 
 @njit(cache=True)
@@ -313,12 +377,19 @@ def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol):
                 if fa < best_f or (fa == best_f and abs(a) < abs(best_a)):
                     best_f = fa
                     best_a = a
+    span = max(abs(a_lo), abs(a_hi))
+    finite = span < np.inf
     for k in range(K):
         ak = alpha[k]
         bk = beta[k]
         gk = gamma[k]
         for j in range(k + 1, K):
-            r1, r2 = _real_roots(ak - alpha[j], bk - beta[j], gk - gamma[j])
+            c2 = ak - alpha[j]
+            c1 = bk - beta[j]
+            c0 = gk - gamma[j]
+            if finite and _no_root_in(c2, c1, c0, a_lo, a_hi, span):
+                continue  # its roots lie outside [a_lo, a_hi]: the test below would reject them
+            r1, r2 = _real_roots(c2, c1, c0)
             for t in range(2):
                 a = r1 if t == 0 else r2
                 if not (a_lo <= a <= a_hi):  # also rejects NaN
@@ -452,10 +523,9 @@ class _Centre:
         self.grad_half, self.gamma = data.pieces_at(phi)
         self.objective = float(self.gamma.max())
         g0 = data.Q_c @ phi + data.q_c
-        violation = float(np.max(np.abs(g0))) - 1.0 if g0.size else -1.0
-        self.feasible = violation <= clip_tol
         # rows phi meets up to clip_tol count as met: then a = 0 lies in every interval
-        self.g0 = np.where(np.abs(g0) <= 1.0 + clip_tol, np.clip(g0, -1.0, 1.0), g0)
+        self.feasible = bool(_clip_rows(g0, clip_tol))
+        self.g0 = g0
         if data.L:
             Rphi = data.R @ phi
             self.sep_half = Rphi + data.r
@@ -464,6 +534,63 @@ class _Centre:
         else:
             self.sep_half = np.zeros((0, data.n))
             self.omega = np.zeros(0)
+
+
+@njit(cache=True)
+def _clip_rows(g0, clip_tol):
+    """Clip to ``[-1, 1]``, in place, the rows of ``g0 = Q_c phi + q_c`` that ``phi`` meets up to
+    ``clip_tol``; return whether it meets them all (``max |g0| - 1 <= clip_tol``)."""
+    worst = -np.inf
+    for j in range(g0.shape[0]):
+        size = abs(g0[j])
+        if size > worst or size != size:  # a NaN stays (as in numpy's max): no comparison replaces it
+            worst = size
+        if size <= 1.0 + clip_tol:
+            g0[j] = min(max(g0[j], -1.0), 1.0)
+    violation = worst - 1.0 if g0.shape[0] else -1.0
+    return violation <= clip_tol
+
+
+@njit(cache=True)
+def _ordered_points(phi, directions, a_best, f_best, n_done, phi_feasible, phi_objective):
+    """The best point of every feasible line, and ``phi`` (label -1) when it is feasible, by value
+    (a stable sort: ties keep the draw order, ``phi`` first); returns the values, the labels and
+    the points ``phi + a d``."""
+    n = phi.shape[0]
+    lines = 0
+    for i in range(n_done):
+        if f_best[i] < np.inf:
+            lines += 1
+    count = lines + (1 if phi_feasible else 0)
+    values = np.empty(count)
+    labels = np.empty(count, dtype=np.int64)
+    pos = 0
+    if phi_feasible:
+        values[0] = phi_objective
+        labels[0] = -1
+        pos = 1
+    for i in range(n_done):
+        if f_best[i] < np.inf:
+            values[pos] = f_best[i]
+            labels[pos] = i
+            pos += 1
+    order = np.argsort(values, kind="mergesort")
+    objectives = np.empty(count)
+    sorted_labels = np.empty(count, dtype=np.int64)
+    points = np.empty((count, n))
+    for r in range(count):
+        label = labels[order[r]]
+        objectives[r] = values[order[r]]
+        sorted_labels[r] = label
+        if lines:
+            step = a_best[label] if label >= 0 else 0.0
+            row = label if label >= 0 else 0
+            for j in range(n):
+                points[r, j] = phi[j] + step * directions[row, j]
+        else:
+            for j in range(n):
+                points[r, j] = phi[j]
+    return objectives, sorted_labels, points
 
 
 def _check_draws(n_draws) -> int:
@@ -476,30 +603,19 @@ def _generator(rng) -> np.random.Generator:
     return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
 
 
-def _collect(problem, phi, centre, directions, a_best, f_best, n_done, stopped, start):
-    lines = np.flatnonzero(f_best[:n_done] < np.inf)
-    objectives = f_best[lines]
-    labels = lines
-    if centre.feasible:
-        objectives = np.concatenate(([centre.objective], objectives))
-        labels = np.concatenate(([-1], labels))
-    order = np.argsort(objectives, kind="stable")
-    objectives = objectives[order]
-    labels = labels[order]
+def _collect(data, phi, centre, directions, a_best, f_best, n_done, stopped, start):
     # phi has the label -1 and a = 0; a_best/directions of the lines otherwise
-    if lines.size:
-        steps = np.where(labels >= 0, a_best[labels], 0.0)
-        points = phi + steps[:, None] * directions[np.maximum(labels, 0)]
-    else:
-        points = np.repeat(phi[None, :], labels.size, axis=0)
+    objectives, labels, points = _ordered_points(phi, directions, a_best, f_best, n_done, centre.feasible,
+                                                 centre.objective)
+    n_lines = labels.shape[0] - (1 if centre.feasible else 0)
     if objectives.size:
         u, best = points[0].copy(), int(labels[0])
         # the objective at the point itself (the line's value differs only by rounding)
-        obj = objective_value(problem, u)
+        obj = data.objective(u)
     else:
         u, obj, best = None, float("inf"), None
     return RandomizationResult(
-        u=u, objective=obj, n_draws=n_done, n_feasible_draws=int(lines.size), best_draw=best,
+        u=u, objective=obj, n_draws=n_done, n_feasible_draws=n_lines, best_draw=best,
         phi=phi, phi_objective=centre.objective, phi_feasible=centre.feasible, points=points,
         objectives=objectives, stopped_by_deadline=stopped,
         elapsed_ms=1e3 * (time.perf_counter() - start),
@@ -576,7 +692,7 @@ def randomize(problem: DiscriminationProblem, U: np.ndarray, n_draws: int,
         if deadline is not None and done < n_draws and time.perf_counter() > deadline:
             stopped = True
             break
-    return _collect(problem, phi, centre, directions, a_best, f_best, done, stopped, start)
+    return _collect(data, phi, centre, directions, a_best, f_best, done, stopped, start)
 
 
 def randomize_reference(problem: DiscriminationProblem, U: np.ndarray, n_draws: int,
@@ -654,4 +770,4 @@ def randomize_reference(problem: DiscriminationProblem, U: np.ndarray, n_draws: 
                 best_f, best_a = fa, a
         a_best[i] = best_a
         f_best[i] = best_f
-    return _collect(problem, phi, centre, directions, a_best, f_best, n_draws, False, start)
+    return _collect(data, phi, centre, directions, a_best, f_best, n_draws, False, start)
