@@ -286,38 +286,18 @@ def _real_roots(c2, c1, c0):
     return qq / c2, c0 / qq
 
 
-#: Relative margin of :func:`_no_root_in` (far above the rounding of the tests and of the roots).
+#: Relative margin of the no-root test of :func:`_search_one` (far above the rounding of the test
+#: and of the roots).
 _ROOT_MARGIN = 1e-9
 
 
 @njit(cache=True)
-def _no_root_in(c2, c1, c0, a_lo, a_hi, span):
-    """True only when ``c2 a^2 + c1 a + c0`` has no root in ``[a_lo, a_hi]`` by a wide margin.
-
-    The quadratic has the same sign at both ends, by more than ``_ROOT_MARGIN`` times its scale
-    ``|c2| span^2 + |c1| span + |c0|`` (``span = max(|a_lo|, |a_hi|)``, finite), and no sign change
-    in between: it is monotone there (its slope has one sign at both ends, again by a margin), or
-    curved away from zero (concave above it, convex below it).  Then the roots that
-    :func:`_real_roots` would compute lie outside the interval too (their rounding is far below
-    the margin), so skipping them changes nothing; the test costs a few products where the roots
-    cost a square root and two divisions.  False (compute the roots) whenever in doubt, NaN
-    included.
-    """
-    d_lo = (c2 * a_lo + c1) * a_lo + c0
-    d_hi = (c2 * a_hi + c1) * a_hi + c0
-    margin = _ROOT_MARGIN * ((abs(c2) * span + abs(c1)) * span + abs(c0))
-    if d_lo > margin and d_hi > margin:
-        if c2 <= 0.0:  # concave or linear: above the smaller end value
-            return True
-    elif d_lo < -margin and d_hi < -margin:
-        if c2 >= 0.0:  # convex or linear: below the larger end value
-            return True
-    else:
-        return False
-    slope_margin = _ROOT_MARGIN * (2.0 * abs(c2) * span + abs(c1))
+def _monotone(c2, c1, a_lo, a_hi, span):
+    """Whether the slope ``2 c2 a + c1`` has one sign at both ends of ``[a_lo, a_hi]``, by a margin."""
+    margin = _ROOT_MARGIN * (2.0 * abs(c2) * span + abs(c1))
     s_lo = 2.0 * c2 * a_lo + c1
     s_hi = 2.0 * c2 * a_hi + c1
-    return (s_lo > slope_margin and s_hi > slope_margin) or (s_lo < -slope_margin and s_hi < -slope_margin)
+    return (s_lo > margin and s_hi > margin) or (s_lo < -margin and s_hi < -margin)
 
 
 @njit(cache=True)
@@ -337,7 +317,7 @@ def _value(a, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol):
 
 
 @njit(cache=True)
-def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol):
+def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo, h_hi, size):
     """Exact minimum of ``max_k (alpha_k a^2 + beta_k a + gamma_k)`` over the feasible ``a`` of one line.
 
     Feasible: ``a_lo <= a <= a_hi`` and ``sigma_l a^2 + tau_l a + omega_l >= 1 - sep_tol``.  The
@@ -347,6 +327,17 @@ def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol):
     defined by piece ``k`` is evaluated only when ``h_k`` there does not exceed the best value so
     far (``f >= h_k``): that skips most of them and changes nothing.  Ties go to the smaller
     ``|a|``.  Returns ``(a, f)``, ``f = inf`` when no point is feasible.
+
+    The crossings of two pieces cost a square root and two divisions each, and nearly all of
+    them fall outside ``[a_lo, a_hi]``.  A pair is skipped without its roots when their difference
+    ``p = h_k - h_j`` has one sign at both ends, by more than ``_ROOT_MARGIN`` times the pieces'
+    scale (``h_lo``, ``h_hi`` hold every piece at the ends, ``size`` its scale
+    ``|alpha| s^2 + |beta| s + |gamma|`` with ``s = max(|a_lo|, |a_hi|)``; work arrays of length
+    K), and no sign change in between: ``p`` curves away from zero (concave above it, convex
+    below it) or is monotone (its slope has one sign at both ends, again by a margin).  The
+    roots :func:`_real_roots` would compute then lie outside the interval too (their rounding
+    is far below the margin) and would be rejected: the result is the same.  In doubt (NaN
+    included) the roots are computed.
     """
     K = gamma.shape[0]
     L = omega.shape[0]
@@ -379,17 +370,28 @@ def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol):
                     best_a = a
     span = max(abs(a_lo), abs(a_hi))
     finite = span < np.inf
+    if finite:
+        for k in range(K):
+            h_lo[k] = (alpha[k] * a_lo + beta[k]) * a_lo + gamma[k]
+            h_hi[k] = (alpha[k] * a_hi + beta[k]) * a_hi + gamma[k]
+            size[k] = _ROOT_MARGIN * ((abs(alpha[k]) * span + abs(beta[k])) * span + abs(gamma[k]))
     for k in range(K):
         ak = alpha[k]
         bk = beta[k]
         gk = gamma[k]
         for j in range(k + 1, K):
             c2 = ak - alpha[j]
-            c1 = bk - beta[j]
-            c0 = gk - gamma[j]
-            if finite and _no_root_in(c2, c1, c0, a_lo, a_hi, span):
-                continue  # its roots lie outside [a_lo, a_hi]: the test below would reject them
-            r1, r2 = _real_roots(c2, c1, c0)
+            if finite:
+                margin = size[k] + size[j]
+                d_lo = h_lo[k] - h_lo[j]
+                d_hi = h_hi[k] - h_hi[j]
+                if d_lo > margin and d_hi > margin:
+                    if c2 <= 0.0 or _monotone(c2, bk - beta[j], a_lo, a_hi, span):
+                        continue  # no root in [a_lo, a_hi]: the test below would reject the roots
+                elif d_lo < -margin and d_hi < -margin:
+                    if c2 >= 0.0 or _monotone(c2, bk - beta[j], a_lo, a_hi, span):
+                        continue
+            r1, r2 = _real_roots(c2, bk - beta[j], gk - gamma[j])
             for t in range(2):
                 a = r1 if t == 0 else r2
                 if not (a_lo <= a <= a_hi):  # also rejects NaN
@@ -440,6 +442,9 @@ def _search_lines(directions, dA, grad_half, gamma, e, g0, dR, sep_half, omega, 
     beta = np.empty(K)
     sigma = np.empty(L)
     tau = np.empty(L)
+    h_lo = np.empty(K)
+    h_hi = np.empty(K)
+    size = np.empty(K)
     for i in range(D):
         out_a[i] = 0.0
         out_f[i] = np.inf
@@ -448,7 +453,8 @@ def _search_lines(directions, dA, grad_half, gamma, e, g0, dR, sep_half, omega, 
             continue
         _along_line(dA, grad_half, directions, i, alpha, beta)
         _along_line(dR, sep_half, directions, i, sigma, tau)
-        out_a[i], out_f[i] = _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol)
+        out_a[i], out_f[i] = _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo, h_hi,
+                                         size)
 
 
 @njit(cache=True)
@@ -512,7 +518,8 @@ def _line_minimum_at(u, d, A, b, g, Q_c, q_c, R, r, s, sep_tol):
         e[0, j] = acc_e
         g0[j] = min(1.0, max(-1.0, acc_g))  # u is feasible: clip its round-off
     a_lo, a_hi = _interval(e, g0, 0)
-    return _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol)
+    return _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, np.empty(K), np.empty(K),
+                       np.empty(K))
 
 
 class _Centre:

@@ -56,7 +56,7 @@ from numba import njit
 
 from ..errors import ProblemError
 from .problem import DiscriminationProblem
-from .randomization import LineData, objective_value, violation_value
+from .randomization import LineData
 
 __all__ = ["RefineStatus", "RefineResult", "Refiner", "refine", "PROX_WEIGHT"]
 
@@ -86,6 +86,46 @@ def _quadratics(u, M, m, z, values, grads):
             grads[k, i] = 2.0 * row
             acc += u[i] * (row + m[k, i])
         values[k] = acc
+
+
+#: How many problem shapes the caches below keep (a controller has one per mode and window count).
+_CACHE_SIZE = 8
+#: ``Q_J`` (its bytes) -> its scale and DC split; ``M`` stack -> its curvature deficit.  Both
+#: depend only on data that a control loop repeats from step to step (the QP's Hessian and the
+#: discrimination quadratics), so they are computed once per shape, not once per step.
+_SPLITS: dict[tuple, tuple[float, np.ndarray | None, np.ndarray | None]] = {}
+_DEFICITS: dict[tuple, float] = {}
+
+
+def _remember(cache: dict, key: tuple, value: object) -> None:
+    if len(cache) >= _CACHE_SIZE:
+        cache.pop(next(iter(cache)))  # the oldest entry
+    cache[key] = value
+
+
+def _split_of(Q_J: np.ndarray) -> tuple[float, np.ndarray | None, np.ndarray | None]:
+    """``max(1, max diag Q_J)`` and the split ``Q_J = Q_plus - Q_minus`` (both None when ``Q_J`` is
+    positive semidefinite, the usual case, settled by one cheap factorisation); cached by value."""
+    Q_J = np.ascontiguousarray(Q_J)
+    key = (Q_J.shape, Q_J.tobytes())
+    hit = _SPLITS.get(key)
+    if hit is not None:
+        return hit
+    n = Q_J.shape[0]
+    scale = max(1.0, float(np.max(np.diag(Q_J)))) if n else 1.0
+    Q_plus = Q_minus = None
+    try:  # the usual case, Q_J positive semidefinite, settled by one cheap factorisation
+        np.linalg.cholesky(Q_J + 1e-12 * scale * np.eye(n))
+    except np.linalg.LinAlgError:  # DC split of an indefinite Q_J
+        w, V = np.linalg.eigh(Q_J)
+        if w[0] < 0.0:
+            Q_plus = (V * np.maximum(w, 0.0)) @ V.T
+            Q_minus = (V * np.maximum(-w, 0.0)) @ V.T
+            for a in (Q_plus, Q_minus):
+                a.setflags(write=False)
+    value = (scale, Q_plus, Q_minus)
+    _remember(_SPLITS, key, value)
+    return value
 
 
 class RefineStatus(enum.StrEnum):
@@ -138,16 +178,9 @@ class Refiner:
         self._lines = LineData(problem) if line_data is None else line_data
         n = problem.n
         self.n = n
-        scale = max(1.0, float(np.max(np.diag(problem.Q_J))))
-        self.Q_plus = problem.Q_J
-        self.Q_minus = None
-        try:  # the usual case, Q_J positive semidefinite, settled by one cheap factorisation
-            np.linalg.cholesky(problem.Q_J + 1e-12 * scale * np.eye(n))
-        except np.linalg.LinAlgError:  # DC split of an indefinite Q_J
-            w, V = np.linalg.eigh(problem.Q_J)
-            if w[0] < 0.0:
-                self.Q_plus = (V * np.maximum(w, 0.0)) @ V.T
-                self.Q_minus = (V * np.maximum(-w, 0.0)) @ V.T
+        scale, Q_plus, Q_minus = _split_of(problem.Q_J)
+        self.Q_plus = problem.Q_J if Q_plus is None else Q_plus
+        self.Q_minus = Q_minus
         self.prox = PROX_WEIGHT * scale
         self.rho = 0.0  # extra proximal weight, set only if some P_k turns out indefinite
         self._rho_checked = False
@@ -181,7 +214,7 @@ class Refiner:
 
     def objective(self, u: np.ndarray) -> float:
         """``f(u)``, the same as ``problem.objective`` up to rounding (compiled: it is on the hot path)."""
-        return objective_value(self.problem, u)
+        return self._lines.objective(u)
 
     def _set_hessian(self) -> None:
         n = self.n
@@ -199,16 +232,21 @@ class Refiner:
         """
         if not self.K:
             return 0.0
-        M = self.problem.terms.M
-        delta = 1e-10 * max(1.0, float(np.abs(M).max()))
-        try:
-            np.linalg.cholesky(M + delta * np.eye(self.n))
-            return 0.0
-        except np.linalg.LinAlgError:
-            return max(0.0, -float(np.linalg.eigvalsh(M).min()))
+        M = np.ascontiguousarray(self.problem.terms.M)
+        key = (M.shape, M.tobytes())
+        deficit = _DEFICITS.get(key)
+        if deficit is None:
+            delta = 1e-10 * max(1.0, float(np.abs(M).max()))
+            try:
+                np.linalg.cholesky(M + delta * np.eye(self.n))
+                deficit = 0.0
+            except np.linalg.LinAlgError:
+                deficit = max(0.0, -float(np.linalg.eigvalsh(M).min()))
+            _remember(_DEFICITS, key, deficit)
+        return deficit
 
     def _violation(self, u: np.ndarray) -> float:
-        return violation_value(self.problem, u)
+        return self._lines.violation(u)
 
     def _qp_step(self, u0: np.ndarray) -> tuple[np.ndarray | None, int]:
         problem = self.problem
@@ -224,7 +262,7 @@ class Refiner:
             A[J:J + K, :n] = grads
             # tau + grad_k'u >= -q_k(u0) + grad_k'u0
             self.blower[J:J + K] = grads @ u0 - values
-            f[n] = 1.0 - 2.0 * self.prox * float(np.max(-values))
+            f[n] = 1.0 - 2.0 * self.prox * -float(values.min())  # max(-values), to the bit
         if self.L:
             grads, values = self._sep_grads, self._sep_values
             _quadratics(u0, *self._sep, values, grads)  # type: ignore[call-arg]
@@ -242,7 +280,7 @@ class Refiner:
         if exitflag < 1:
             return None, iterations
         x = np.asarray(x, dtype=float)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             return None, iterations
         return x[:n].copy(), iterations
 
