@@ -5,10 +5,14 @@ records the problem (13) of every step, and solves each recorded problem with
 
 * ``sdr`` (the paper's method: relaxation (14) and Algorithm 1),
 * ``refined`` (the library's default: ``sdr`` and the convex-concave refinement),
+* ``refined+vs``: ``refined``, then, on a step whose certified gap is above ``--vs-gap``, the
+  refinement from the best ``--vs-starts`` box vertices with at most two switches
+  (:func:`afdmpc.solvers.multistart.multi_start`; deterministic, no deadline),
 * ``refined+bb``: ``solve_discrimination`` with a deadline ``--budget-ms`` after its start (or, with
   ``--nodes N``, with at most N nodes and no deadline: independent of the load):
   ``refined``, then, while the certified gap is above ``--tol``, the branch and bound of
-  :mod:`afdmpc.solvers.branch_bound` (the step's own relaxation as its root) until the deadline.
+  :mod:`afdmpc.solvers.branch_bound` (the step's own relaxation as its root; it starts with the
+  vertex starts too) until the deadline.
 
 The reference optimum of a step is the best point of all these and of a long branch and bound
 (``--reference-ms``; optionally SCIP too, ``--scip``), and it is *certified* when a lower bound
@@ -16,10 +20,12 @@ The reference optimum of a step is the best point of all these and of a long bra
 noise level it prints: the share of steps whose optimum is certified; per method the share of
 steps at the reference (relative gap at most ``--tol``), the share of certified-optimal steps it
 reaches, the worst gap to the reference, its own certified gaps that remain (the steps where
-its certificate is still above ``--tol``), and the median and maximum step time.
+its certificate is still above ``--tol``), and the median, 99th percentile and maximum time of the
+solve (the nonconvex part of a step, relaxation included; the rest of a control step adds to it).
 
     python benchmarks/closed_loop_quality.py [--scenario pitch-fault pitch-fault-mismatch]
         [--noise 0 0.01] [--draws 50] [--budget-ms 5 | --nodes 8] [--reference-ms 2000] [--scip]
+        [--vs-gap 1e-3] [--vs-starts 4]
 
 Times are wall times of one process; on a loaded machine they are noisy (compare the shares).
 """
@@ -41,9 +47,11 @@ from afdmpc.simulation import simulate  # noqa: E402
 from afdmpc.solvers.branch_bound import BranchBoundSettings, branch_and_bound  # noqa: E402
 from afdmpc.solvers.branch_bound import warm_up as warm_up_bb  # noqa: E402
 from afdmpc.solvers.discrimination_solver import solve_discrimination, warm_up  # noqa: E402
+from afdmpc.solvers.multistart import multi_start  # noqa: E402
+from afdmpc.solvers.multistart import warm_up as warm_up_vertices  # noqa: E402
 from afdmpc.solvers.problem import DiscriminationProblem, SolveStatus  # noqa: E402
 
-METHODS = ("sdr", "refined", "refined+bb")
+METHODS = ("sdr", "refined", "refined+vs", "refined+bb")
 
 
 def record(name: str, noise: float, draws: int) -> list[DiscriminationProblem]:
@@ -92,10 +100,20 @@ def study(name: str, noise: float, args) -> None:
         for m in ("sdr", "refined"):
             t0 = time.perf_counter()
             r = solve_discrimination(problem, method=m, n_draws=args.draws, seed=k)
-            rows[m]["ms"].append(1e3 * (time.perf_counter() - t0))
+            ms = 1e3 * (time.perf_counter() - t0)
+            rows[m]["ms"].append(ms)
             rows[m]["obj"].append(r.objective if r.u is not None else np.inf)
             rows[m]["gap"].append(r.relative_gap if r.relative_gap is not None else np.inf)
             rows[m]["nodes"].append(0)
+        # refined+vs: the refined result above, then the vertex starts on a loose step
+        t0 = time.perf_counter()
+        obj, gap = rows["refined"]["obj"][-1], rows["refined"]["gap"][-1]
+        if r.u is not None and gap > args.vs_gap:
+            vs = multi_start(problem, r.u, r.objective, n_starts=args.vs_starts)
+            if vs.improved and r.lower_bound is not None:
+                obj, gap = vs.objective, (vs.objective - r.lower_bound) / max(1.0, abs(vs.objective))
+        for key, value in (("obj", obj), ("gap", gap), ("ms", ms + 1e3 * (time.perf_counter() - t0)), ("nodes", 0)):
+            rows["refined+vs"][key].append(value)
         obj, gap, ms, nodes = solve_with_budget(problem, args.draws, k, args.budget_ms, args.tol, args.nodes)
         for key, value in (("obj", obj), ("gap", np.inf if gap is None else gap), ("ms", ms), ("nodes", nodes)):
             rows["refined+bb"][key].append(value)
@@ -119,7 +137,7 @@ def study(name: str, noise: float, args) -> None:
     print(f"\n== {name}, noise {noise:g}: {steps} steps; optimum certified on {cert.mean():.2f} of them "
           f"(long branch and bound {args.reference_ms:g} ms{', SCIP' if args.scip else ''}) ==")
     head = (f"{'method':11s} {'at optimum':>10s} {'of certif.':>10s} {'worst gap':>10s} {'open gaps':>9s} "
-            f"{'median ms':>9s} {'max ms':>8s} {'max nodes':>9s}")
+            f"{'median ms':>9s} {'p99 ms':>8s} {'max ms':>8s} {'max nodes':>9s}")
     print(head)
     print("-" * len(head))
     for m in METHODS:
@@ -128,7 +146,8 @@ def study(name: str, noise: float, args) -> None:
         at = gaps <= args.tol
         own = np.array(row["gap"])
         print(f"{m:11s} {at.mean():10.2f} {at[cert].mean() if cert.any() else np.nan:10.2f} {np.max(gaps):10.2e} "
-              f"{int(np.sum(own > args.tol)):9d} {np.median(row['ms']):9.2f} {np.max(row['ms']):8.2f} "
+              f"{int(np.sum(own > args.tol)):9d} {np.median(row['ms']):9.2f} {np.percentile(row['ms'], 99):8.2f} "
+              f"{np.max(row['ms']):8.2f} "
               f"{int(np.max(row['nodes'])):9d}")
     open_gaps = [(k, g) for k, g in enumerate(rows["refined+bb"]["gap"]) if g > args.tol]
     if open_gaps:
@@ -153,9 +172,13 @@ def main() -> None:
     ap.add_argument("--scip", action="store_true", help="also run SCIP for the reference")
     ap.add_argument("--time-limit", type=float, default=20.0, help="SCIP time limit per problem (s)")
     ap.add_argument("--tol", type=float, default=1e-4)
+    ap.add_argument("--vs-gap", type=float, default=1e-3,
+                    help="refined+vs: run the vertex starts on steps whose certified gap is above this")
+    ap.add_argument("--vs-starts", type=int, default=4, help="refined+vs: refinements from the best vertices")
     args = ap.parse_args()
     warm_up()
     warm_up_bb()  # compile the node paths outside the timings
+    warm_up_vertices()
     for name in args.scenario:
         for noise in args.noise:
             study(name, noise, args)

@@ -17,8 +17,11 @@ Each node is bounded by the certified ``lower_bound`` of its relaxation (an infe
 relaxation prunes the node); its upper bounds come from the node's relaxed matrix: a few lines
 of Algorithm 1 (:func:`~afdmpc.solvers.randomization.randomize`) and the convex-concave
 refinement (:class:`~afdmpc.solvers.refine.Refiner`) of the best, both on the *unrestricted*
-problem, so every point found is feasible for it (and checked).  Nodes are taken best first
-(lowest bound).  The direction of a split (``branching``):
+problem, so every point found is feasible for it (and checked).  Before the first node, the
+refinement also runs from the best few vertices of the input box that switch a few times over
+the horizon (:func:`~afdmpc.solvers.multistart.multi_start`, ``vertex_starts``): on the example
+that alone finds the global optimum of the loose steps, and a good incumbent prunes nodes.
+Nodes are taken best first (lowest bound).  The direction of a split (``branching``):
 
 ``"eigen"`` (the default)
     the leading eigenvector of ``P^{1/2} (U - phi phi') P^{1/2}`` mapped back by ``P^{1/2}``,
@@ -96,6 +99,11 @@ class BranchBoundSettings:
     node_ms_estimate
         A node is started only if at least this much time is left before the deadline (the
         first node's measured cost replaces it once known).
+    vertex_starts, max_switches
+        Before the first node, refine from the best ``vertex_starts`` vertices of the input box
+        that switch at most ``max_switches`` times (:func:`~afdmpc.solvers.multistart.multi_start`):
+        a cheap search that often finds the global optimum of a loose step at once, which then
+        prunes the nodes.  0: no vertex starts.
     """
 
     gap: float = 1e-4
@@ -106,11 +114,13 @@ class BranchBoundSettings:
     sdp_solver: str = "fast"
     sdp_fallback: str | None = "clarabel"
     node_ms_estimate: float = 0.3
+    vertex_starts: int = 4
+    max_switches: int = 2
 
     def __post_init__(self) -> None:
         if not _non_negative_number(self.gap):
             raise SettingsError(f"must be a non-negative number, got {self.gap!r}", field="gap")
-        for name in ("max_nodes", "n_draws", "max_refine_iter"):
+        for name in ("max_nodes", "n_draws", "max_refine_iter", "vertex_starts", "max_switches"):
             value = getattr(self, name)
             low = 1 if name == "max_nodes" else 0
             if (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or isinstance(value, np.timedelta64)
@@ -256,6 +266,18 @@ class _Search:
                 res = self.refiner.run(start, deadline=deadline)
                 if res.objective < best:
                     self.offer(res.u)
+
+    def vertex_search(self, deadline: float | None) -> None:
+        """Refinements from the best box vertices (:func:`~afdmpc.solvers.multistart.multi_start`)."""
+        if not self.settings.vertex_starts:
+            return
+        from .multistart import multi_start
+
+        refiner = self.refiner if self.refiner is not None else Refiner(self.problem, line_data=self.lines)
+        res = multi_start(self.problem, self.u, self.objective, n_starts=self.settings.vertex_starts,
+                          max_switches=self.settings.max_switches, refiner=refiner, deadline=deadline)
+        if res.improved:
+            self.offer(res.u)
 
     # -- nodes -------------------------------------------------------------------------------
     def restricted(self, slabs: tuple[_Slab, ...]) -> DiscriminationProblem:
@@ -466,6 +488,8 @@ def branch_and_bound(problem: DiscriminationProblem, incumbent: np.ndarray | Non
     if nodes:
         search.upper_bounds(root.U, deadline)
         node_ms.append(1e3 * (time.perf_counter() - t0))
+    if deadline is None or time.perf_counter() < deadline:
+        search.vertex_search(deadline)
     estimate_ms = node_ms[0] if node_ms else settings.node_ms_estimate
     counter = 0
     heap.append(_Node(root.lower_bound, counter, (), root, 0))

@@ -1,0 +1,138 @@
+"""Multi-start refinement from box vertices: afdmpc.solvers.multistart."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+
+import numpy as np
+import pytest
+
+from afdmpc.errors import ProblemError, SettingsError
+from afdmpc.solvers.branch_bound import BranchBoundSettings, branch_and_bound
+from afdmpc.solvers.multistart import (
+    MAX_VERTICES,
+    box_of,
+    multi_start,
+    switching_patterns,
+    vertex_candidates,
+)
+from afdmpc.solvers.problem import DiscriminationProblem
+from afdmpc.solvers.refine import refine
+
+
+def concave_problem(n=4, seed=0, lo=-1.0, hi=2.0):
+    """f(u) = 0.1||u||^2 - max_k (q_k(u)) pieces with minima at box vertices."""
+    rng = np.random.default_rng(seed)
+    terms = []
+    for _ in range(3):
+        B = rng.standard_normal((n, n))
+        terms.append((B.T @ B, rng.standard_normal(n), rng.standard_normal()))
+    width = hi - lo
+    return DiscriminationProblem(Q_J=0.1 * np.eye(n), q_J=0.1 * rng.standard_normal(n), terms=terms,
+                                 Q_c=2.0 * np.eye(n) / width, q_c=np.full(n, -(hi + lo) / width))
+
+
+def test_box_of_reads_the_single_variable_rows():
+    problem = concave_problem(lo=-1.0, hi=2.0)
+    lo, hi = box_of(problem)
+    np.testing.assert_allclose(lo, -1.0)
+    np.testing.assert_allclose(hi, 2.0)
+    # a row coupling two variables gives no box of its own
+    coupled = DiscriminationProblem(Q_J=np.eye(2), q_J=np.zeros(2), terms=[], Q_c=np.array([[1.0, 1.0]]),
+                                    q_c=np.zeros(1))
+    assert box_of(coupled) is None
+
+
+def switches(row, m):
+    signs = row.reshape(-1, m)
+    return int(np.sum(np.any(signs[1:] != signs[:-1], axis=1)))
+
+
+@pytest.mark.parametrize(("steps", "m", "s", "count"), [(10, 1, 2, 2 * (1 + 9 + 36)), (10, 2, 2, 4 * (1 + 9 + 36)),
+                                                         (4, 1, 3, 16), (1, 1, 2, 2)])
+def test_switching_patterns_count_and_switches(steps, m, s, count):
+    P = switching_patterns(steps, m, s)
+    assert P.shape == (count, steps * m)
+    assert len({tuple(row) for row in P}) == count  # no duplicates
+    assert np.all(np.abs(P) == 1.0)
+    assert all(switches(row, m) <= s for row in P)
+    assert not P.flags.writeable
+
+
+def test_switching_patterns_stop_below_the_cap():
+    P = switching_patterns(30, 1, 5)
+    assert 0 < P.shape[0] <= MAX_VERTICES
+    assert max(switches(row, 1) for row in P) < 5
+    with pytest.raises(ProblemError):
+        switching_patterns(0, 1, 2)
+
+
+def test_vertex_candidates_are_feasible_sorted_and_valued():
+    problem = concave_problem(n=5, seed=3)
+    points, values = vertex_candidates(problem, max_switches=4)
+    assert points.shape == (32, 5)  # every vertex of the 5-box
+    assert np.all(np.diff(values) >= 0.0)
+    for u, v in zip(points, values, strict=True):
+        assert problem.constraint_violation(u) <= 1e-12
+        assert v == pytest.approx(float(problem.objective(u)), rel=1e-12, abs=1e-12)
+
+
+def test_infeasible_vertices_are_left_out():
+    problem = concave_problem(n=3, seed=1)
+    # one more row: u_0 + u_1 <= 1 (|u_0 + u_1 - 0| <= 1 with both in [-1, 2]) cuts vertices off
+    Q_c = np.vstack([problem.Q_c, [[1.0, 1.0, 0.0]]])
+    q_c = np.concatenate([problem.q_c, [0.0]])
+    cut = DiscriminationProblem(Q_J=problem.Q_J, q_J=problem.q_J, terms=problem.terms, Q_c=Q_c, q_c=q_c)
+    points, _ = vertex_candidates(cut, max_switches=2)
+    assert 0 < points.shape[0] < 8
+    assert all(cut.constraint_violation(u) <= 1e-9 for u in points)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_multi_start_finds_the_best_vertex_and_is_never_worse(seed):
+    problem = concave_problem(n=4, seed=seed)
+    lo, hi = box_of(problem)
+    vertices = [lo + (hi - lo) * np.array(bits) for bits in itertools.product((0.0, 1.0), repeat=4)]
+    # the worst vertex as the incumbent, refined first (a local minimum there)
+    worst = max(vertices, key=lambda v: float(problem.objective(v)))
+    start = refine(problem, worst)
+    res = multi_start(problem, start.u, start.objective, n_starts=16, max_switches=3)
+    assert res.objective <= start.objective
+    assert problem.constraint_violation(res.u) <= 1e-9
+    assert res.objective == pytest.approx(float(problem.objective(res.u)), rel=1e-10, abs=1e-10)
+    best_vertex = min(float(problem.objective(v)) for v in vertices)
+    assert res.objective <= best_vertex + 1e-9 * (1.0 + abs(best_vertex))
+    assert res.n_vertices == 16 and res.n_starts == 16
+
+
+def test_multi_start_without_a_point_and_past_a_deadline():
+    problem = concave_problem(n=3, seed=2)
+    res = multi_start(problem, None, n_starts=2)
+    assert res.u is not None and math.isfinite(res.objective) and res.improved
+    late = multi_start(problem, None, n_starts=2, deadline=time.perf_counter() - 1.0)
+    assert late.u is None and late.objective == math.inf and late.stopped_by_deadline and late.n_starts == 0
+    for bad in ({"n_starts": -1}, {"max_switches": 1.5}, {"n_inputs": 0}, {"n_starts": True}):
+        with pytest.raises(ProblemError):
+            multi_start(problem, None, **bad)
+
+
+def test_no_box_means_no_starts():
+    problem = DiscriminationProblem(Q_J=np.eye(2), q_J=np.zeros(2), terms=[(np.eye(2), np.zeros(2), 0.0)],
+                                    Q_c=np.array([[1.0, 1.0], [1.0, -1.0]]), q_c=np.zeros(2))
+    u = np.zeros(2)
+    res = multi_start(problem, u, float(problem.objective(u)))
+    assert res.n_vertices == 0 and not res.improved
+    np.testing.assert_array_equal(res.u, u)
+
+
+def test_branch_and_bound_vertex_settings():
+    assert BranchBoundSettings(vertex_starts=0).vertex_starts == 0
+    for bad in ({"vertex_starts": -1}, {"max_switches": 2.0}):
+        with pytest.raises(SettingsError):
+            BranchBoundSettings(**bad)
+    problem = concave_problem(n=3, seed=4)
+    with_vertices = branch_and_bound(problem, None, settings=BranchBoundSettings(max_nodes=1))
+    without = branch_and_bound(problem, None, settings=BranchBoundSettings(max_nodes=1, vertex_starts=0))
+    assert with_vertices.objective <= without.objective + 1e-12
