@@ -136,3 +136,30 @@ def test_branch_and_bound_vertex_settings():
     with_vertices = branch_and_bound(problem, None, settings=BranchBoundSettings(max_nodes=1))
     without = branch_and_bound(problem, None, settings=BranchBoundSettings(max_nodes=1, vertex_starts=0))
     assert with_vertices.objective <= without.objective + 1e-12
+
+
+def test_vertex_kernel_is_warm_for_a_control_step():
+    from numba.core.registry import CPUDispatcher
+
+    import afdmpc
+    from afdmpc.controller import Controller
+    from afdmpc.solvers import multistart
+    from afdmpc.solvers.discrimination_solver import solve_discrimination
+
+    multistart.warm_up()
+    before = {name: set(map(str, f.signatures)) for name, f in vars(multistart).items()
+              if isinstance(f, CPUDispatcher)}
+    problems = []
+
+    def recording(problem, **kw):
+        problems.append(problem)
+        return solve_discrimination(problem, **kw)
+
+    scenario = afdmpc.load_scenario("pitch-fault").with_(steps=15)
+    settings = scenario.controller.replace(kind="discriminating")
+    afdmpc.simulate(scenario, controller=Controller(scenario.bank, settings, solve_fn=recording))
+    res = multi_start(problems[-1], None, n_starts=1)
+    assert res.n_vertices > 0
+    after = {name: set(map(str, f.signatures)) for name, f in vars(multistart).items()
+             if isinstance(f, CPUDispatcher)}
+    assert after == before

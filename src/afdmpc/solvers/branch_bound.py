@@ -566,3 +566,6 @@ def warm_up(sdp_solver: str = "fast") -> None:
         terms=[(B.T @ B, np.array([0.2, 0.0, -0.1]), 0.0), (2.0 * np.eye(3), np.zeros(3), 0.5)],
         Q_c=np.eye(3), q_c=np.zeros(3))
     branch_and_bound(problem, None, settings=BranchBoundSettings(max_nodes=7, gap=0.0, sdp_solver=sdp_solver))
+    from .multistart import warm_up as warm_up_vertices
+
+    warm_up_vertices()  # the vertex starts, with the argument types of a control step

@@ -56,7 +56,7 @@ from numba import njit
 
 from ..errors import ProblemError
 from .problem import DiscriminationProblem
-from .randomization import LineData
+from .randomization import SEPARATION_TOL, LineData, _line_minimum_at, _objective, _violation
 
 __all__ = ["RefineStatus", "RefineResult", "Refiner", "refine", "PROX_WEIGHT"]
 
@@ -126,6 +126,35 @@ def _split_of(Q_J: np.ndarray) -> tuple[float, np.ndarray | None, np.ndarray | N
     value = (scale, Q_plus, Q_minus)
     _remember(_SPLITS, key, value)
     return value
+
+
+@njit(cache=True)
+def _after_step(u, u_new, f_cur, line_search, tolerance, decrease_tol, A, b, g, Q_c, q_c, R, r, s, sep_tol,
+                Q_J, q_J, M, m, z):
+    """What :meth:`Refiner.run` does with a QP step ``u -> u_new``, in one compiled call.
+
+    ``f(u_new)``; with ``line_search``, when it is below ``f_cur``, the exact minimum of ``f``
+    along the step's line (never worse than the step itself, ``a = 1`` being feasible, and often
+    much better where the iteration converges slowly), taken when it is lower and feasible to
+    ``tolerance``.  Returns the point, its value and whether it lowers ``f_cur`` by more than
+    ``decrease_tol (1 + |f_cur|)`` while feasible to ``tolerance`` (the acceptance test).
+    """
+    f_new = _objective(u_new, Q_J, q_J, M, m, z)
+    checked = False  # the feasibility of u_new is known (to tolerance)
+    if line_search and f_new < f_cur:
+        step = u_new - u
+        a, _ = _line_minimum_at(u, step, A, b, g, Q_c, q_c, R, r, s, sep_tol)
+        if a != 1.0 and np.isfinite(a):
+            u_line = u + a * step
+            f_line = _objective(u_line, Q_J, q_J, M, m, z)
+            if f_line < f_new and _violation(u_line, Q_c, q_c, R, r, s) <= tolerance:
+                u_new = u_line
+                f_new = f_line
+                checked = True
+    decreased = f_new < f_cur - decrease_tol * (1.0 + abs(f_cur))
+    if decreased and not checked:
+        decreased = _violation(u_new, Q_c, q_c, R, r, s) <= tolerance
+    return u_new, f_new, decreased
 
 
 class RefineStatus(enum.StrEnum):
@@ -312,18 +341,11 @@ class Refiner:
             if u_new is None:
                 status = RefineStatus.QP_FAILED
                 break
-            f_new = self.objective(u_new)
-            if self.line_search and f_new < f_cur:
-                # the exact minimum of f along the step's line: never worse than the step itself
-                # (a = 1 is feasible), and often much better where the iteration converges slowly
-                step = u_new - u
-                a, _ = self._lines.line_minimum(u, step)
-                if a != 1.0 and np.isfinite(a):
-                    u_line = u + a * step
-                    f_line = self.objective(u_line)
-                    if f_line < f_new and self._violation(u_line) <= tolerance:
-                        u_new, f_new = u_line, f_line
-            if f_new < f_cur - DECREASE_TOL * (1.0 + abs(f_cur)) and self._violation(u_new) <= tolerance:
+            lines = self._lines
+            u_new, f_new, decreased = _after_step(u, u_new, f_cur, self.line_search, tolerance, DECREASE_TOL,
+                                                  lines.A, lines.b, lines.g, lines.Q_c, lines.q_c, lines.R,
+                                                  lines.r, lines.s, SEPARATION_TOL, *lines._objective_data)
+            if decreased:
                 small = f_new > f_cur - PROGRESS_TOL * (1.0 + abs(f_cur))
                 u, f_cur = u_new, f_new
                 accepted += 1
