@@ -20,8 +20,9 @@ The reference optimum of a step is the best point of all these and of a long bra
 noise level it prints: the share of steps whose optimum is certified; per method the share of
 steps at the reference (relative gap at most ``--tol``), the share of certified-optimal steps it
 reaches, the worst gap to the reference, its own certified gaps that remain (the steps where
-its certificate is still above ``--tol``), and the median, 99th percentile and maximum time of the
-solve (the nonconvex part of a step, relaxation included; the rest of a control step adds to it).
+its certificate is still above ``--tol``), and the median, 99th percentile and maximum wall time of
+the solve (the nonconvex part of a step, relaxation included; the rest of a control step adds to
+it), with the median and 99th percentile of its CPU time (less sensitive to a loaded machine).
 
     python benchmarks/closed_loop_quality.py [--scenario pitch-fault pitch-fault-mismatch]
         [--noise 0 0.01] [--draws 50] [--budget-ms 5 | --nodes 8] [--reference-ms 2000] [--scip]
@@ -77,45 +78,49 @@ def solve_with_budget(problem, draws, seed, budget_ms, tol, nodes_cap=None):
     step whose certified gap is above ``tol``) its branch and bound until the deadline.
 
     With ``nodes_cap``: no deadline, at most that many nodes (``branch_bound="always"``): the
-    result does not depend on the machine's load.  Returns (objective, certified gap, ms, nodes).
+    result does not depend on the machine's load.  Returns (objective, certified gap, ms, CPU ms, nodes).
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     if nodes_cap is not None:  # deterministic: at most nodes_cap nodes, no deadline
         r = solve_discrimination(problem, method="refined", n_draws=draws, seed=seed, bb_gap=tol,
                                  branch_bound="always", bb_max_nodes=nodes_cap)
     else:
         r = solve_discrimination(problem, method="refined", n_draws=draws, seed=seed, bb_gap=tol,
                                  bb_max_nodes=10**6, deadline=t0 + 1e-3 * budget_ms)
-    ms = 1e3 * (time.perf_counter() - t0)
+    ms, cpu = 1e3 * (time.perf_counter() - t0), 1e3 * (time.thread_time() - c0)
     gap = r.relative_gap
     nodes = r.info.get("nodes") or 0
-    return (r.objective if r.u is not None else np.inf), gap, ms, nodes
+    return (r.objective if r.u is not None else np.inf), gap, ms, cpu, nodes
 
 
 def study(name: str, noise: float, args) -> None:
     problems = record(name, noise, args.draws)
-    rows: dict[str, dict[str, list]] = {m: {"obj": [], "gap": [], "ms": [], "nodes": []} for m in METHODS}
+    rows: dict[str, dict[str, list]] = {m: {"obj": [], "gap": [], "ms": [], "cpu": [], "nodes": []}
+                                        for m in METHODS}
     reference, certified = [], []
     for k, problem in enumerate(problems):
         for m in ("sdr", "refined"):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             r = solve_discrimination(problem, method=m, n_draws=args.draws, seed=k)
-            ms = 1e3 * (time.perf_counter() - t0)
+            ms, cpu = 1e3 * (time.perf_counter() - t0), 1e3 * (time.thread_time() - c0)
             rows[m]["ms"].append(ms)
+            rows[m]["cpu"].append(cpu)
             rows[m]["obj"].append(r.objective if r.u is not None else np.inf)
             rows[m]["gap"].append(r.relative_gap if r.relative_gap is not None else np.inf)
             rows[m]["nodes"].append(0)
         # refined+vs: the refined result above, then the vertex starts on a loose step
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         obj, gap = rows["refined"]["obj"][-1], rows["refined"]["gap"][-1]
         if r.u is not None and gap > args.vs_gap:
             vs = multi_start(problem, r.u, r.objective, n_starts=args.vs_starts)
             if vs.improved and r.lower_bound is not None:
                 obj, gap = vs.objective, (vs.objective - r.lower_bound) / max(1.0, abs(vs.objective))
-        for key, value in (("obj", obj), ("gap", gap), ("ms", ms + 1e3 * (time.perf_counter() - t0)), ("nodes", 0)):
+        for key, value in (("obj", obj), ("gap", gap), ("ms", ms + 1e3 * (time.perf_counter() - t0)),
+                           ("cpu", cpu + 1e3 * (time.thread_time() - c0)), ("nodes", 0)):
             rows["refined+vs"][key].append(value)
-        obj, gap, ms, nodes = solve_with_budget(problem, args.draws, k, args.budget_ms, args.tol, args.nodes)
-        for key, value in (("obj", obj), ("gap", np.inf if gap is None else gap), ("ms", ms), ("nodes", nodes)):
+        obj, gap, ms, cpu, nodes = solve_with_budget(problem, args.draws, k, args.budget_ms, args.tol, args.nodes)
+        for key, value in (("obj", obj), ("gap", np.inf if gap is None else gap), ("ms", ms), ("cpu", cpu),
+                           ("nodes", nodes)):
             rows["refined+bb"][key].append(value)
         # the reference: a long branch and bound (and SCIP), certified by a bound within tol
         start = min(rows[m]["obj"][-1] for m in METHODS)
@@ -137,7 +142,7 @@ def study(name: str, noise: float, args) -> None:
     print(f"\n== {name}, noise {noise:g}: {steps} steps; optimum certified on {cert.mean():.2f} of them "
           f"(long branch and bound {args.reference_ms:g} ms{', SCIP' if args.scip else ''}) ==")
     head = (f"{'method':11s} {'at optimum':>10s} {'of certif.':>10s} {'worst gap':>10s} {'open gaps':>9s} "
-            f"{'median ms':>9s} {'p99 ms':>8s} {'max ms':>8s} {'max nodes':>9s}")
+            f"{'median ms':>9s} {'p99 ms':>8s} {'max ms':>8s} {'cpu med':>8s} {'cpu p99':>8s} {'max nodes':>9s}")
     print(head)
     print("-" * len(head))
     for m in METHODS:
@@ -147,7 +152,7 @@ def study(name: str, noise: float, args) -> None:
         own = np.array(row["gap"])
         print(f"{m:11s} {at.mean():10.2f} {at[cert].mean() if cert.any() else np.nan:10.2f} {np.max(gaps):10.2e} "
               f"{int(np.sum(own > args.tol)):9d} {np.median(row['ms']):9.2f} {np.percentile(row['ms'], 99):8.2f} "
-              f"{np.max(row['ms']):8.2f} "
+              f"{np.max(row['ms']):8.2f} {np.median(row['cpu']):8.2f} {np.percentile(row['cpu'], 99):8.2f} "
               f"{int(np.max(row['nodes'])):9d}")
     open_gaps = [(k, g) for k, g in enumerate(rows["refined+bb"]["gap"]) if g > args.tol]
     if open_gaps:
