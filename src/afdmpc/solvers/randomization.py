@@ -23,7 +23,10 @@ A line with no feasible point is skipped (the paper's "go to Step 1").  The best
 lines, and ``phi`` itself when it is feasible, is returned.  :func:`randomize` batches the
 products with the data over draws (BLAS) and runs the line searches in a compiled kernel, which
 skips a candidate defined by piece ``k`` when ``h_k`` there already exceeds the best value
-found (``f >= h_k``): the result is the same as evaluating every candidate.
+found (``f >= h_k``), and the roots of a crossing ``h_k = h_m`` when a sign test at the ends of
+the line's interval shows that none lies in it: the result is the same as evaluating every
+candidate.  The factor of ``U``, the clipping at the centre and the ordering of the points are
+compiled too (numpy's BLAS products are kept where they fix the rounding of the results).
 :func:`randomize_reference` is the plain per-draw Python loop, kept as the slow path of the
 benchmarks and as a cross-check in the tests.  The same exact line search, on one line through
 any feasible point, is :func:`line_minimum` (and :meth:`LineData.line_minimum`, which the

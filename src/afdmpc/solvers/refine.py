@@ -42,6 +42,11 @@ linear convergence, worth about as much as that step).  When some ``P_k`` is ind
 linearisation is no longer a majorant; a rejected step then triggers a proximal weight
 ``rho >= max_k (-lambda_min(P_k))``, which restores it (``-u'P_k u <= l + rho ||u - u0||^2``),
 and the step is tried again.
+
+What depends only on data a control loop repeats from step to step is computed once per value:
+the split of ``Q_J`` and the curvature deficit of the ``P_k`` (small caches keyed by the
+matrices' bytes); the handling of a QP step (objective, line search, acceptance test) is one
+compiled call.
 """
 
 from __future__ import annotations
