@@ -322,7 +322,7 @@ class Refiner:
         """Refine from ``u_start`` until no progress, ``max_iter`` QPs, or ``deadline`` (perf_counter)."""
         start = time.perf_counter()
         u = np.array(u_start, dtype=float).reshape(-1)
-        if u.shape != (self.n,) or not np.all(np.isfinite(u)):
+        if u.shape != (self.n,) or not np.isfinite(u).all():
             raise ProblemError(f"u_start: expected a finite vector of length {self.n}, got shape {u.shape}")
         f0 = self.objective(u)
         start_violation = self._violation(u)
