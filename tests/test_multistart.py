@@ -65,8 +65,26 @@ def test_switching_patterns_stop_below_the_cap():
     P = switching_patterns(30, 1, 5)
     assert 0 < P.shape[0] <= MAX_VERTICES
     assert max(switches(row, 1) for row in P) < 5
+    assert switching_patterns(10, 1, 2, 25).shape == (20, 10)  # 2 + 18 fit, the 72 with two switches do not
+    assert switching_patterns(10, 1, 2, 1).shape == (2, 10)  # the constant patterns always
     with pytest.raises(ProblemError):
         switching_patterns(0, 1, 2)
+
+
+def test_large_problems_get_fewer_vertices():
+    from afdmpc.solvers.multistart import MAX_VERTEX_WORK
+
+    n, K = 20, 60
+    rng = np.random.default_rng(5)
+    terms = [(np.eye(n) * rng.uniform(0.5, 2.0), rng.standard_normal(n), 0.0) for _ in range(K)]
+    problem = DiscriminationProblem(Q_J=0.1 * np.eye(n), q_J=np.zeros(n), terms=terms, Q_c=np.eye(n),
+                                    q_c=np.zeros(n))
+    points, _ = vertex_candidates(problem, max_switches=2)
+    per_vertex = n * n * (K + 1) + n * n
+    assert points.shape[0] * per_vertex <= MAX_VERTEX_WORK
+    assert points.shape[0] == 2 * (1 + 19)  # the 342 patterns with two switches do not fit
+    small, _ = vertex_candidates(concave_problem(n=20, seed=5), max_switches=2)
+    assert small.shape[0] == 2 * (1 + 19 + 171)  # with 3 terms they all do
 
 
 def test_vertex_candidates_are_feasible_sorted_and_valued():

@@ -38,10 +38,13 @@ from .randomization import LineData, _objective, _violation
 from .refine import Refiner, RefineStatus
 
 __all__ = ["MultiStartResult", "box_of", "switching_patterns", "vertex_candidates", "multi_start",
-           "MAX_VERTICES", "VERTEX_GAP", "warm_up"]
+           "MAX_VERTICES", "MAX_VERTEX_WORK", "VERTEX_GAP", "warm_up"]
 
 #: Largest number of vertices evaluated per call (fewer switches are allowed beyond it).
 MAX_VERTICES = 1024
+#: Largest number of multiply-adds spent on evaluating vertices per call (about a millisecond):
+#: a vertex costs ``K n^2`` for the terms, so large problems get fewer switches.
+MAX_VERTEX_WORK = 2_000_000
 #: The relative certified gap above which a solver should run :func:`multi_start` (the steps below
 #: it were all at the global optimum on the example; see the module docstring).
 VERTEX_GAP = 1e-3
@@ -104,13 +107,14 @@ def box_of(problem: DiscriminationProblem) -> tuple[np.ndarray, np.ndarray] | No
 
 
 @lru_cache(maxsize=16)
-def switching_patterns(steps: int, n_inputs: int = 1, max_switches: int = 2) -> np.ndarray:
+def switching_patterns(steps: int, n_inputs: int = 1, max_switches: int = 2,
+                       max_vertices: int = MAX_VERTICES) -> np.ndarray:
     """Sign patterns ``(P, steps * n_inputs)`` of ``+-1`` that switch at most ``max_switches`` times in time.
 
     Entries are stacked by time, then channel (the order of ``u_f``); every channel has its own
     polarity and all switch at the same samples.  Patterns with fewer switches come first; the
-    count stops below :data:`MAX_VERTICES` (the largest number of switches that fits).  Read-only,
-    cached.
+    count stops at ``max_vertices`` (the largest number of switches that fits; the patterns without
+    a switch are always there).  Read-only, cached.
     """
     if steps < 1 or n_inputs < 1 or max_switches < 0:
         raise ProblemError(f"switching_patterns: need steps, n_inputs >= 1 and max_switches >= 0, got "
@@ -119,7 +123,7 @@ def switching_patterns(steps: int, n_inputs: int = 1, max_switches: int = 2) -> 
     patterns: list[np.ndarray] = []
     for switches in range(min(max_switches, steps - 1) + 1):
         count = math.comb(steps - 1, switches) * polarities.shape[0]
-        if patterns and len(patterns) + count > MAX_VERTICES:
+        if patterns and len(patterns) + count > max_vertices:
             break
         for cuts in itertools.combinations(range(1, steps), switches):
             base = np.ones(steps)
@@ -147,14 +151,17 @@ def vertex_candidates(problem: DiscriminationProblem, *, max_switches: int = 2, 
     """The feasible box vertices of :func:`switching_patterns`, best first, and their objectives.
 
     Empty when the polytope has no finite box (:func:`box_of`) or ``n`` is not a multiple of
-    ``n_inputs``.
+    ``n_inputs``.  At most :data:`MAX_VERTEX_WORK` multiply-adds are spent: a large problem gets
+    the vertices with fewer switches only.
     """
     n = problem.n
     box = box_of(problem)
     if box is None or n % n_inputs:
         return np.zeros((0, n)), np.zeros(0)
     lo, hi = box
-    patterns = switching_patterns(n // n_inputs, n_inputs, max_switches)
+    per_vertex = n * n * (len(problem.terms) + len(problem.separation) + 1) + n * problem.Q_c.shape[0]
+    cap = int(min(MAX_VERTICES, max(1, MAX_VERTEX_WORK // max(per_vertex, 1))))
+    patterns = switching_patterns(n // n_inputs, n_inputs, max_switches, cap)
     points = 0.5 * (lo + hi) + 0.5 * (hi - lo) * patterns
     data = LineData(problem) if line_data is None else line_data
     values = np.empty(points.shape[0])
