@@ -19,6 +19,12 @@ with at most two switches (``T_f = 10``) and four refinements from them, run onl
 steps whose certified gap exceeds ``1e-3``, reach it on all 400.  This is a heuristic, not a
 certificate: the certified gap of a step stays what the relaxation (and a branch and bound,
 :mod:`.branch_bound`) proves.
+
+Its cost is that of ``n_starts`` refinements and of the vertices' evaluation (at most
+:data:`MAX_VERTEX_WORK` multiply-adds): about half a millisecond on the example, but some 10 ms
+for banks with hundreds of terms (4 modes with ``T_b = T_f = 20``, 8 modes with 10), whose QPs
+have a row per term: run it only where the gap is large (:data:`VERTEX_GAP`) and under a
+deadline.
 """
 
 from __future__ import annotations
