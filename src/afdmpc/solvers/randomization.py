@@ -23,7 +23,10 @@ A line with no feasible point is skipped (the paper's "go to Step 1").  The best
 lines, and ``phi`` itself when it is feasible, is returned.  :func:`randomize` batches the
 products with the data over draws (BLAS) and runs the line searches in a compiled kernel, which
 skips a candidate defined by piece ``k`` when ``h_k`` there already exceeds the best value
-found (``f >= h_k``): the result is the same as evaluating every candidate.
+found (``f >= h_k``), and the roots of a crossing ``h_k = h_m`` when a sign test at the ends of
+the line's interval shows that none lies in it: the result is the same as evaluating every
+candidate.  The factor of ``U``, the clipping at the centre and the ordering of the points are
+compiled too (numpy's BLAS products are kept where they fix the rounding of the results).
 :func:`randomize_reference` is the plain per-draw Python loop, kept as the slow path of the
 benchmarks and as a cross-check in the tests.  The same exact line search, on one line through
 any feasible point, is :func:`line_minimum` (and :meth:`LineData.line_minimum`, which the
@@ -112,14 +115,33 @@ def factor_relaxation(U: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
         raise ProblemError(f"U: expected shape ({n + 1}, {n + 1}), got {U.shape}")
     if not np.all(np.isfinite(U)):
         raise ProblemError("U: entries must be finite")
-    phi = U[:n, n].copy()
+    return _factor(U, n, EIGEN_CLIP)
+
+
+@njit(cache=True)
+def _factor(U, n, clip):
+    """The body of :func:`factor_relaxation`, compiled (numba's ``eigh`` calls the same LAPACK
+    routine as numpy's, on the lower triangle, so ``Phi`` is the same to the bit)."""
+    phi = np.empty(n)
+    for i in range(n):
+        phi[i] = U[i, n]
+    W = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            W[i, j] = U[i, j] - phi[i] * phi[j]
     # eigh reads one triangle only, so no symmetrisation is needed
-    w, V = np.linalg.eigh(U[:n, :n] - np.outer(phi, phi))
-    top = float(w[-1])
+    w, V = np.linalg.eigh(W)
+    top = w[n - 1] if n else 0.0
+    Phi = np.zeros((n, n))
     if not top > 0.0:
-        return phi, np.zeros((n, n))
-    w[w < EIGEN_CLIP * top] = 0.0
-    return phi, V * np.sqrt(w)
+        return phi, Phi
+    for j in range(n):
+        if w[j] < clip * top:
+            w[j] = 0.0
+        root = np.sqrt(w[j])
+        for i in range(n):
+            Phi[i, j] = V[i, j] * root
+    return phi, Phi
 
 
 @njit(cache=True)
@@ -224,6 +246,17 @@ class LineData:
         self.s = np.ascontiguousarray(sep.z)
         self.R_flat = np.ascontiguousarray(self.R.transpose(1, 0, 2).reshape(n, self.L * n))
         self.n = n
+        # the objective's own data, C-contiguous once (objective_value converts them per call)
+        self._objective_data = tuple(np.ascontiguousarray(a) for a in (problem.Q_J, problem.q_J, terms.M, terms.m,
+                                                                       terms.z))
+
+    def objective(self, u: np.ndarray) -> float:
+        """``f(u)``, the same as :func:`objective_value` (to the bit) without its conversions."""
+        return float(_objective(u, *self._objective_data))
+
+    def violation(self, u: np.ndarray) -> float:
+        """The largest constraint violation at ``u``, the same as :func:`violation_value`."""
+        return float(_violation(u, self.Q_c, self.q_c, self.R, self.r, self.s))
 
     def line_minimum(self, u: np.ndarray, d: np.ndarray,
                      sep_tol: float = SEPARATION_TOL) -> tuple[float, float]:
@@ -256,6 +289,20 @@ def _real_roots(c2, c1, c0):
     return qq / c2, c0 / qq
 
 
+#: Relative margin of the no-root test of :func:`_search_one` (far above the rounding of the test
+#: and of the roots).
+_ROOT_MARGIN = 1e-9
+
+
+@njit(cache=True)
+def _monotone(c2, c1, a_lo, a_hi, span):
+    """Whether the slope ``2 c2 a + c1`` has one sign at both ends of ``[a_lo, a_hi]``, by a margin."""
+    margin = _ROOT_MARGIN * (2.0 * abs(c2) * span + abs(c1))
+    s_lo = 2.0 * c2 * a_lo + c1
+    s_hi = 2.0 * c2 * a_hi + c1
+    return (s_lo > margin and s_hi > margin) or (s_lo < -margin and s_hi < -margin)
+
+
 @njit(cache=True)
 def _value(a, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol):
     """``f`` at ``a`` on the current line, ``inf`` when ``a`` is infeasible."""
@@ -273,7 +320,7 @@ def _value(a, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol):
 
 
 @njit(cache=True)
-def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol):
+def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo, h_hi, size):
     """Exact minimum of ``max_k (alpha_k a^2 + beta_k a + gamma_k)`` over the feasible ``a`` of one line.
 
     Feasible: ``a_lo <= a <= a_hi`` and ``sigma_l a^2 + tau_l a + omega_l >= 1 - sep_tol``.  The
@@ -283,6 +330,17 @@ def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol):
     defined by piece ``k`` is evaluated only when ``h_k`` there does not exceed the best value so
     far (``f >= h_k``): that skips most of them and changes nothing.  Ties go to the smaller
     ``|a|``.  Returns ``(a, f)``, ``f = inf`` when no point is feasible.
+
+    The crossings of two pieces cost a square root and two divisions each, and nearly all of
+    them fall outside ``[a_lo, a_hi]``.  A pair is skipped without its roots when their difference
+    ``p = h_k - h_j`` has one sign at both ends, by more than ``_ROOT_MARGIN`` times the pieces'
+    scale (``h_lo``, ``h_hi`` hold every piece at the ends, ``size`` its scale
+    ``|alpha| s^2 + |beta| s + |gamma|`` with ``s = max(|a_lo|, |a_hi|)``; work arrays of length
+    K), and no sign change in between: ``p`` curves away from zero (concave above it, convex
+    below it) or is monotone (its slope has one sign at both ends, again by a margin).  The
+    roots :func:`_real_roots` would compute then lie outside the interval too (their rounding
+    is far below the margin) and would be rejected: the result is the same.  In doubt (NaN
+    included) the roots are computed.
     """
     K = gamma.shape[0]
     L = omega.shape[0]
@@ -313,12 +371,30 @@ def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol):
                 if fa < best_f or (fa == best_f and abs(a) < abs(best_a)):
                     best_f = fa
                     best_a = a
+    span = max(abs(a_lo), abs(a_hi))
+    finite = span < np.inf
+    if finite:
+        for k in range(K):
+            h_lo[k] = (alpha[k] * a_lo + beta[k]) * a_lo + gamma[k]
+            h_hi[k] = (alpha[k] * a_hi + beta[k]) * a_hi + gamma[k]
+            size[k] = _ROOT_MARGIN * ((abs(alpha[k]) * span + abs(beta[k])) * span + abs(gamma[k]))
     for k in range(K):
         ak = alpha[k]
         bk = beta[k]
         gk = gamma[k]
         for j in range(k + 1, K):
-            r1, r2 = _real_roots(ak - alpha[j], bk - beta[j], gk - gamma[j])
+            c2 = ak - alpha[j]
+            if finite:
+                margin = size[k] + size[j]
+                d_lo = h_lo[k] - h_lo[j]
+                d_hi = h_hi[k] - h_hi[j]
+                if d_lo > margin and d_hi > margin:
+                    if c2 <= 0.0 or _monotone(c2, bk - beta[j], a_lo, a_hi, span):
+                        continue  # no root in [a_lo, a_hi]: the test below would reject the roots
+                elif d_lo < -margin and d_hi < -margin:
+                    if c2 >= 0.0 or _monotone(c2, bk - beta[j], a_lo, a_hi, span):
+                        continue
+            r1, r2 = _real_roots(c2, bk - beta[j], gk - gamma[j])
             for t in range(2):
                 a = r1 if t == 0 else r2
                 if not (a_lo <= a <= a_hi):  # also rejects NaN
@@ -369,6 +445,9 @@ def _search_lines(directions, dA, grad_half, gamma, e, g0, dR, sep_half, omega, 
     beta = np.empty(K)
     sigma = np.empty(L)
     tau = np.empty(L)
+    h_lo = np.empty(K)
+    h_hi = np.empty(K)
+    size = np.empty(K)
     for i in range(D):
         out_a[i] = 0.0
         out_f[i] = np.inf
@@ -377,7 +456,8 @@ def _search_lines(directions, dA, grad_half, gamma, e, g0, dR, sep_half, omega, 
             continue
         _along_line(dA, grad_half, directions, i, alpha, beta)
         _along_line(dR, sep_half, directions, i, sigma, tau)
-        out_a[i], out_f[i] = _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol)
+        out_a[i], out_f[i] = _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo, h_hi,
+                                         size)
 
 
 @njit(cache=True)
@@ -441,7 +521,8 @@ def _line_minimum_at(u, d, A, b, g, Q_c, q_c, R, r, s, sep_tol):
         e[0, j] = acc_e
         g0[j] = min(1.0, max(-1.0, acc_g))  # u is feasible: clip its round-off
     a_lo, a_hi = _interval(e, g0, 0)
-    return _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol)
+    return _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, np.empty(K), np.empty(K),
+                       np.empty(K))
 
 
 class _Centre:
@@ -452,10 +533,9 @@ class _Centre:
         self.grad_half, self.gamma = data.pieces_at(phi)
         self.objective = float(self.gamma.max())
         g0 = data.Q_c @ phi + data.q_c
-        violation = float(np.max(np.abs(g0))) - 1.0 if g0.size else -1.0
-        self.feasible = violation <= clip_tol
         # rows phi meets up to clip_tol count as met: then a = 0 lies in every interval
-        self.g0 = np.where(np.abs(g0) <= 1.0 + clip_tol, np.clip(g0, -1.0, 1.0), g0)
+        self.feasible = bool(_clip_rows(g0, clip_tol))
+        self.g0 = g0
         if data.L:
             Rphi = data.R @ phi
             self.sep_half = Rphi + data.r
@@ -464,6 +544,63 @@ class _Centre:
         else:
             self.sep_half = np.zeros((0, data.n))
             self.omega = np.zeros(0)
+
+
+@njit(cache=True)
+def _clip_rows(g0, clip_tol):
+    """Clip to ``[-1, 1]``, in place, the rows of ``g0 = Q_c phi + q_c`` that ``phi`` meets up to
+    ``clip_tol``; return whether it meets them all (``max |g0| - 1 <= clip_tol``)."""
+    worst = -np.inf
+    for j in range(g0.shape[0]):
+        size = abs(g0[j])
+        if size > worst or size != size:  # a NaN stays (as in numpy's max): no comparison replaces it
+            worst = size
+        if size <= 1.0 + clip_tol:
+            g0[j] = min(max(g0[j], -1.0), 1.0)
+    violation = worst - 1.0 if g0.shape[0] else -1.0
+    return violation <= clip_tol
+
+
+@njit(cache=True)
+def _ordered_points(phi, directions, a_best, f_best, n_done, phi_feasible, phi_objective):
+    """The best point of every feasible line, and ``phi`` (label -1) when it is feasible, by value
+    (a stable sort: ties keep the draw order, ``phi`` first); returns the values, the labels and
+    the points ``phi + a d``."""
+    n = phi.shape[0]
+    lines = 0
+    for i in range(n_done):
+        if f_best[i] < np.inf:
+            lines += 1
+    count = lines + (1 if phi_feasible else 0)
+    values = np.empty(count)
+    labels = np.empty(count, dtype=np.int64)
+    pos = 0
+    if phi_feasible:
+        values[0] = phi_objective
+        labels[0] = -1
+        pos = 1
+    for i in range(n_done):
+        if f_best[i] < np.inf:
+            values[pos] = f_best[i]
+            labels[pos] = i
+            pos += 1
+    order = np.argsort(values, kind="mergesort")
+    objectives = np.empty(count)
+    sorted_labels = np.empty(count, dtype=np.int64)
+    points = np.empty((count, n))
+    for r in range(count):
+        label = labels[order[r]]
+        objectives[r] = values[order[r]]
+        sorted_labels[r] = label
+        if lines:
+            step = a_best[label] if label >= 0 else 0.0
+            row = label if label >= 0 else 0
+            for j in range(n):
+                points[r, j] = phi[j] + step * directions[row, j]
+        else:
+            for j in range(n):
+                points[r, j] = phi[j]
+    return objectives, sorted_labels, points
 
 
 def _check_draws(n_draws) -> int:
@@ -476,30 +613,19 @@ def _generator(rng) -> np.random.Generator:
     return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
 
 
-def _collect(problem, phi, centre, directions, a_best, f_best, n_done, stopped, start):
-    lines = np.flatnonzero(f_best[:n_done] < np.inf)
-    objectives = f_best[lines]
-    labels = lines
-    if centre.feasible:
-        objectives = np.concatenate(([centre.objective], objectives))
-        labels = np.concatenate(([-1], labels))
-    order = np.argsort(objectives, kind="stable")
-    objectives = objectives[order]
-    labels = labels[order]
+def _collect(data, phi, centre, directions, a_best, f_best, n_done, stopped, start):
     # phi has the label -1 and a = 0; a_best/directions of the lines otherwise
-    if lines.size:
-        steps = np.where(labels >= 0, a_best[labels], 0.0)
-        points = phi + steps[:, None] * directions[np.maximum(labels, 0)]
-    else:
-        points = np.repeat(phi[None, :], labels.size, axis=0)
+    objectives, labels, points = _ordered_points(phi, directions, a_best, f_best, n_done, centre.feasible,
+                                                 centre.objective)
+    n_lines = labels.shape[0] - (1 if centre.feasible else 0)
     if objectives.size:
         u, best = points[0].copy(), int(labels[0])
         # the objective at the point itself (the line's value differs only by rounding)
-        obj = objective_value(problem, u)
+        obj = data.objective(u)
     else:
         u, obj, best = None, float("inf"), None
     return RandomizationResult(
-        u=u, objective=obj, n_draws=n_done, n_feasible_draws=int(lines.size), best_draw=best,
+        u=u, objective=obj, n_draws=n_done, n_feasible_draws=n_lines, best_draw=best,
         phi=phi, phi_objective=centre.objective, phi_feasible=centre.feasible, points=points,
         objectives=objectives, stopped_by_deadline=stopped,
         elapsed_ms=1e3 * (time.perf_counter() - start),
@@ -576,7 +702,7 @@ def randomize(problem: DiscriminationProblem, U: np.ndarray, n_draws: int,
         if deadline is not None and done < n_draws and time.perf_counter() > deadline:
             stopped = True
             break
-    return _collect(problem, phi, centre, directions, a_best, f_best, done, stopped, start)
+    return _collect(data, phi, centre, directions, a_best, f_best, done, stopped, start)
 
 
 def randomize_reference(problem: DiscriminationProblem, U: np.ndarray, n_draws: int,
@@ -654,4 +780,4 @@ def randomize_reference(problem: DiscriminationProblem, U: np.ndarray, n_draws: 
                 best_f, best_a = fa, a
         a_best[i] = best_a
         f_best[i] = best_f
-    return _collect(problem, phi, centre, directions, a_best, f_best, n_draws, False, start)
+    return _collect(data, phi, centre, directions, a_best, f_best, n_draws, False, start)
