@@ -2,8 +2,9 @@
 
 Everything here is a pure function of (the fitted model, the history, the settings); nothing
 here solves the problems it builds.  What does not depend on the measurement (lifted matrices,
-``Q_J``, the constraint matrices) is built once per model by :func:`tracking_matrices`; per step
-:func:`tracking_step` adds the vectors.  The soft output-bound rule is
+``Q_J`` and the QP's Hessian, the constraint matrices and the bound vectors, :class:`StepBounds`)
+is built once per model by :func:`tracking_matrices`; per step :func:`tracking_step` adds the
+vectors that depend on ``x_hat``, ``r_f`` and ``u(t-1)``.  The soft output-bound rule is
 :func:`soft_output_steps` (the steps to try in turn, widened by the LP
 :func:`least_output_widening` when the hard one is infeasible), and the nonconvex problem of a
 step, (11), (12), (12) soft or (13), is :func:`discrimination_problem`.
@@ -33,7 +34,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -48,6 +49,12 @@ if TYPE_CHECKING:
 __all__ = [
     "TrackingMatrices",
     "TrackingStep",
+    "StepBounds",
+    "RateRows",
+    "OutputRows",
+    "REGULARISATION",
+    "tracking_hessian",
+    "step_bounds",
     "difference_matrix",
     "tracking_matrices",
     "tracking_step",
@@ -64,9 +71,72 @@ def difference_matrix(horizon: int, n_inputs: int = 1) -> np.ndarray:
     return np.eye(n) - np.eye(n, k=-n_inputs)
 
 
+#: The Tikhonov weight of the tracking QP's Hessian, relative to ``max(1, max diag Q_J)``
+#: (:mod:`afdmpc.solvers.qp` says why).
+REGULARISATION = 1e-9
+
+
+def tracking_hessian(Q_J: np.ndarray) -> np.ndarray:
+    """The tracking QP's Hessian ``2 (Q_J + eps I)``, ``eps = REGULARISATION * max(1, max diag Q_J)``."""
+    eps = REGULARISATION * max(1.0, float(np.max(np.diag(Q_J))))
+    return 2.0 * (Q_J + eps * np.eye(Q_J.shape[0]))
+
+
+@dataclass(frozen=True, eq=False)
+class RateRows:
+    """The rate rows (7) of a tracking step, one per entry of ``u_f`` with a finite ``du_max``."""
+
+    du: np.ndarray  # the rows' du_max
+    first: np.ndarray  # which inputs of u(t-1) enter a row (the rows of the first sample), (m,) bool
+    n_first: int  # how many do
+    Qc: np.ndarray  # the rows of Xi over du: the rate rows of Q_c
+
+
+@dataclass(frozen=True, eq=False)
+class OutputRows:
+    """The output rows (5) of a tracking step: the bounds over the horizon (widened), and their
+    scale in ``Q_c``: fixed (``mid``, ``half``) when every bound is finite on both sides; else a
+    missing side is the one the input box implies, ``G u_mid + F_f x_hat +- (reach + 1)``."""
+
+    lo: np.ndarray  # (p T_f,)
+    hi: np.ndarray
+    lo_finite: np.ndarray
+    hi_finite: np.ndarray
+    G_mid: np.ndarray  # G_f u_mid, the outputs of the box's centre (without the free response)
+    reach: np.ndarray  # how far the input box moves each output from there
+    mid: np.ndarray | None = None  # (hi + lo) / 2 and (hi - lo) / 2, when both are finite
+    half: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class StepBounds:
+    """The measurement-independent part of the constraints (5)-(7) of a tracking step.
+
+    Built once per model and set of bounds by :func:`step_bounds` (the bounds of the settings
+    they were built for, the output bounds widened by ``output_widen``); :func:`tracking_step`
+    adds per step what depends on ``u(t-1)`` and on the free response ``F_f x_hat``.  Every
+    array is read-only (they are shared by every step).
+    """
+
+    settings: ControllerSettings  # the settings they were built for (the cache key, by identity)
+    output_widen: float
+    u_lo: np.ndarray  # (m T_f,): u_min repeated over the horizon
+    u_hi: np.ndarray
+    Qc_box: np.ndarray  # the input rows of Q_c, diag(2 / (u_max - u_min)) (NaN rows for infinite bounds)
+    qc_box: np.ndarray
+    A: np.ndarray  # the rows lower <= A u <= upper: rate rows, then output rows
+    rates: RateRows | None  # None without rate bounds
+    outputs: OutputRows | None  # None without output bounds
+    Q_c: np.ndarray | None  # the whole Q_c when it does not depend on the measurement
+
+
 @dataclass(frozen=True, eq=False)
 class TrackingMatrices:
-    """The measurement-independent part of the tracking problem for one model."""
+    """The measurement-independent part of the tracking problem for one model.
+
+    ``H`` is the QP's Hessian (:func:`tracking_hessian`) and ``bounds`` the constant part of the
+    constraints for the settings the matrices were built with (:class:`StepBounds`).
+    """
 
     F: np.ndarray  # (p T_f, n)
     G: np.ndarray  # (p T_f, m T_f)
@@ -78,10 +148,13 @@ class TrackingMatrices:
     n_inputs: int = 1
     n_outputs: int = 1
     weights: np.ndarray | None = None  # diag(W), (p T_f,); None for W = I
+    H: np.ndarray | None = None  # 2 (Q_J + eps I), the tracking QP's Hessian
+    bounds: StepBounds | None = None
 
 
 def tracking_matrices(model: LTIModel, settings: ControllerSettings) -> TrackingMatrices:
-    """Build ``F_f, G_f, Xi, Q_J`` for ``model`` over the horizon ``T_f`` (once per model).
+    """Build ``F_f, G_f, Xi, Q_J``, the QP's Hessian and the constant bounds for ``model`` over
+    the horizon ``T_f`` (once per model).
 
     With ``m`` inputs and ``p`` outputs the block forms of the module docstring; the output
     weights ``W`` are ``settings.output_weights`` (None: ``W = I``, the paper's cost).
@@ -98,13 +171,15 @@ def tracking_matrices(model: LTIModel, settings: ControllerSettings) -> Tracking
     Q_J = G.T @ WG + settings.rho_u * (Xi.T @ Xi)
     Q_J = 0.5 * (Q_J + Q_J.T)
     Xi_e1 = Xi[0].copy() if m == 1 else Xi[:m].T.copy()
-    mats = TrackingMatrices(F=F, G=G, Xi=Xi, Q_J=Q_J, GtF=WG.T @ F, Gt=WG.T.copy(), Xi_e1=Xi_e1,
-                            n_inputs=m, n_outputs=p, weights=weights)
+    H = tracking_hessian(Q_J)
+    GtF, Gt = WG.T @ F, WG.T.copy()
     # Read-only: these are shared by every step (``Q_J`` is handed to the solvers as is), so a
     # solver that wrote into its input would otherwise corrupt all the steps that follow.
-    for array in (F, G, Xi, Q_J, mats.GtF, mats.Gt, mats.Xi_e1, *(() if weights is None else (weights,))):
+    for array in (F, G, Xi, Q_J, H, GtF, Gt, Xi_e1, *(() if weights is None else (weights,))):
         array.setflags(write=False)
-    return mats
+    mats = TrackingMatrices(F=F, G=G, Xi=Xi, Q_J=Q_J, GtF=GtF, Gt=Gt, Xi_e1=Xi_e1,
+                            n_inputs=m, n_outputs=p, weights=weights, H=H)
+    return replace(mats, bounds=step_bounds(mats, settings))  # the bounds need G and Xi
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,6 +188,7 @@ class TrackingStep:
 
     ``lower``/``upper`` bound the rows of ``A`` (``lower <= A u <= upper``) and ``u_lo``/``u_hi``
     the inputs; ``Q_c, q_c`` is the same polytope as the paper's ``||Q_c u + q_c||_inf <= 1``.
+    The arrays that do not depend on the measurement are shared by every step and read-only.
     """
 
     Q_J: np.ndarray
@@ -127,6 +203,7 @@ class TrackingStep:
     Q_c: np.ndarray
     q_c: np.ndarray
     n_output_rows: int
+    H: np.ndarray | None = None  # the QP's Hessian 2 (Q_J + eps I) (None: the QP solver forms it)
 
 
 def output_bounds_for_step(settings: ControllerSettings, n_outputs: int = 1) -> tuple[np.ndarray, np.ndarray] | None:
@@ -138,6 +215,10 @@ def output_bounds_for_step(settings: ControllerSettings, n_outputs: int = 1) -> 
     return lo, hi
 
 
+_EMPTY = np.zeros(0)
+_EMPTY.setflags(write=False)
+
+
 def _two_sided_rows(A: np.ndarray, b: np.ndarray, lo: np.ndarray,
                     hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rows ``lo <= A u + b <= hi`` as ``|Q u + q| <= 1`` (both sides finite)."""
@@ -146,6 +227,61 @@ def _two_sided_rows(A: np.ndarray, b: np.ndarray, lo: np.ndarray,
     Q = A / half[:, None]
     q = (b - mid) / half
     return Q, q
+
+
+def step_bounds(mats: TrackingMatrices, settings: ControllerSettings, output_widen: float = 0.0) -> StepBounds:
+    """The constant part of the constraints (5)-(7) of :func:`tracking_step` (see :class:`StepBounds`).
+
+    The input bounds (6), the rate bounds (7) and the output bounds (5) are per channel,
+    repeated over the horizon; ``output_widen`` widens the output bounds on both sides.
+    """
+    T_f = settings.horizon
+    m, p = mats.n_inputs, mats.n_outputs
+    u_min, u_max = settings.channels("u_min", m), settings.channels("u_max", m)
+    u_lo, u_hi = np.tile(u_min, T_f), np.tile(u_max, T_f)
+    with np.errstate(invalid="ignore", divide="ignore"):  # infinite bounds of the plain controller: NaN rows
+        Qc_box = np.diag(np.tile(2.0 / (u_max - u_min), T_f))
+        qc_box = np.tile(-(u_max + u_min) / (u_max - u_min), T_f)
+    shared = [u_lo, u_hi, Qc_box, qc_box]
+    rows_A: list[np.ndarray] = []
+    Qc_rows = [Qc_box]
+    rates = None
+    if settings.du_max is not None:
+        du = np.tile(settings.channels("du_max", m), T_f)
+        limited = np.isfinite(du)  # an input without a rate bound (inf) has no rate rows
+        rates = RateRows(du=du[limited], first=limited[:m].copy(), n_first=int(np.count_nonzero(limited[:m])),
+                         Qc=mats.Xi[limited] / du[limited, None])
+        rows_A.append(mats.Xi[limited])
+        Qc_rows.append(rates.Qc)
+        shared += [rates.du, rates.first, rates.Qc]
+    outputs = None
+    fixed = True
+    yb = output_bounds_for_step(settings, p)
+    if yb is not None:
+        ylo, yhi = np.tile(yb[0] - output_widen, T_f), np.tile(yb[1] + output_widen, T_f)
+        # A one-sided bound is completed by the bound the input box implies on each output,
+        # so that the rows fit the two-sided form ||Q_c u + q_c||_inf <= 1 exactly.
+        mid_u = 0.5 * (u_max + u_min)
+        rad_u = 0.5 * (u_max - u_min)
+        if np.all(rad_u == rad_u[0]):
+            reach = np.abs(mats.G).sum(axis=1) * rad_u[0]
+        else:
+            reach = np.abs(mats.G) @ np.tile(rad_u, T_f)
+        outputs = OutputRows(lo=ylo, hi=yhi, lo_finite=np.isfinite(ylo), hi_finite=np.isfinite(yhi),
+                             G_mid=mats.G @ np.tile(mid_u, T_f), reach=reach)
+        fixed = bool(np.all(outputs.lo_finite) and np.all(outputs.hi_finite))
+        if fixed:  # both sides finite: the rows' scale is fixed, only their offset moves with F_f x_hat
+            half = 0.5 * (yhi - ylo)
+            outputs = replace(outputs, mid=0.5 * (yhi + ylo), half=half)
+            Qc_rows.append(mats.G / half[:, None])
+        rows_A.append(mats.G)
+        shared += [value for value in vars(outputs).values() if value is not None]
+    A = np.vstack(rows_A) if rows_A else np.zeros((0, m * T_f))
+    Q_c = np.vstack(Qc_rows) if fixed else None
+    for array in (*shared, A, *(() if Q_c is None else (Q_c,))):
+        array.setflags(write=False)
+    return StepBounds(settings=settings, output_widen=output_widen, u_lo=u_lo, u_hi=u_hi, Qc_box=Qc_box,
+                      qc_box=qc_box, A=A, rates=rates, outputs=outputs, Q_c=Q_c)
 
 
 def tracking_step(
@@ -162,11 +298,11 @@ def tracking_step(
     or an ``m``-vector); the input bounds (6), the rate bounds (7) and the output bounds (5) are
     per channel, repeated over the horizon.  ``output_widen`` widens the output bounds on both
     sides: the soft-constraint rule widens them by the least amount that makes the problem
-    feasible (see the controller).
+    feasible (see the controller).  The constant part of the constraints is ``mats.bounds``
+    when ``settings`` are the ones ``mats`` were built with (else it is built here,
+    :func:`step_bounds`); the arrays it holds are shared, read-only, by every step.
     """
-    T_f = settings.horizon
-    m, p = mats.n_inputs, mats.n_outputs
-    n = m * T_f
+    m = mats.n_inputs
     u_last = np.asarray(u_prev, dtype=float).reshape(-1)
     free = mats.F @ x_hat
     err = free - r_f
@@ -179,69 +315,57 @@ def tracking_step(
         rate_cost = float(u_last @ u_last)
     weighted = err if mats.weights is None else mats.weights * err
     constant = float(err @ weighted + settings.rho_u * rate_cost)
-    u_min, u_max = settings.channels("u_min", m), settings.channels("u_max", m)
-    u_lo = np.tile(u_min, T_f)
-    u_hi = np.tile(u_max, T_f)
+    b = mats.bounds
+    if b is None or b.settings is not settings or b.output_widen != output_widen:
+        b = step_bounds(mats, settings, output_widen)
 
-    rows_A: list[np.ndarray] = []
     rows_lo: list[np.ndarray] = []
     rows_hi: list[np.ndarray] = []
-    with np.errstate(invalid="ignore", divide="ignore"):  # infinite bounds of the plain controller: NaN rows
-        Qc_parts = [np.diag(np.tile(2.0 / (u_max - u_min), T_f))]
-        qc_parts = [np.tile(-(u_max + u_min) / (u_max - u_min), T_f)]
-    if settings.du_max is not None:
-        du = np.tile(settings.channels("du_max", m), T_f)
-        limited = np.isfinite(du)  # an input without a rate bound (inf) has no rate rows
-        e1u = np.zeros(n)
-        e1u[:m] = u_last
-        rows_A.append(mats.Xi[limited])
-        rows_lo.append((e1u - du)[limited])
-        rows_hi.append((e1u + du)[limited])
-        Qc_parts.append(mats.Xi[limited] / du[limited, None])
-        qc_parts.append(-e1u[limited] / du[limited])
+    qc_parts = [b.qc_box]
+    Q_c = b.Q_c
+    if b.rates is not None:
+        rates = b.rates
+        # (e_1 kron u(t-1)) on the rows with a rate bound: u(t-1) on those of the first sample, zero after
+        e1u = np.zeros(rates.du.shape[0])
+        e1u[: rates.n_first] = u_last[rates.first]
+        rows_lo.append(e1u - rates.du)
+        rows_hi.append(e1u + rates.du)
+        qc_parts.append(-e1u / rates.du)
     n_out = 0
-    yb = output_bounds_for_step(settings, p)
-    if yb is not None:
-        ylo, yhi = np.tile(yb[0] - output_widen, T_f), np.tile(yb[1] + output_widen, T_f)
-        rows_A.append(mats.G)
-        rows_lo.append(ylo - free)
-        rows_hi.append(yhi - free)
-        n_out = p * T_f
-        # A one-sided bound is completed by the bound the input box implies on each output,
-        # so that the rows fit the two-sided form ||Q_c u + q_c||_inf <= 1 exactly.
-        mid_u = 0.5 * (u_max + u_min)
-        rad_u = 0.5 * (u_max - u_min)
-        if np.all(rad_u == rad_u[0]):
-            reach = np.abs(mats.G).sum(axis=1) * rad_u[0]
+    if b.outputs is not None:
+        out = b.outputs
+        rows_lo.append(out.lo - free)
+        rows_hi.append(out.hi - free)
+        n_out = mats.n_outputs * settings.horizon
+        if out.mid is not None and out.half is not None:  # two-sided bounds: the rows of Q_c are fixed
+            qc_parts.append((free - out.mid) / out.half)
         else:
-            reach = np.abs(mats.G) @ np.tile(rad_u, T_f)
-        centre = free + mats.G @ np.tile(mid_u, T_f)
-        lo_vec = np.where(np.isfinite(ylo), ylo, centre - reach - 1.0)
-        hi_vec = np.where(np.isfinite(yhi), yhi, centre + reach + 1.0)
-        Qo, qo = _two_sided_rows(mats.G, free, lo_vec, hi_vec)
-        Qc_parts.append(Qo)
-        qc_parts.append(qo)
-    if rows_A:
-        A = np.vstack(rows_A)
-        lower = np.concatenate(rows_lo)
-        upper = np.concatenate(rows_hi)
+            centre = free + out.G_mid
+            lo_vec = np.where(out.lo_finite, out.lo, centre - out.reach - 1.0)
+            hi_vec = np.where(out.hi_finite, out.hi, centre + out.reach + 1.0)
+            Qo, qo = _two_sided_rows(mats.G, free, lo_vec, hi_vec)
+            Q_c = np.vstack([b.Qc_box, *(() if b.rates is None else (b.rates.Qc,)), Qo])
+            qc_parts.append(qo)
+    if rows_lo:
+        lower = rows_lo[0] if len(rows_lo) == 1 else np.concatenate(rows_lo)
+        upper = rows_hi[0] if len(rows_hi) == 1 else np.concatenate(rows_hi)
     else:
-        A = np.zeros((0, n))
-        lower = np.zeros(0)
-        upper = np.zeros(0)
+        lower = upper = _EMPTY
+    assert Q_c is not None  # fixed, or built above
     return TrackingStep(
         Q_J=mats.Q_J,
         q_J=q_J,
         constant=constant,
         free_response=free,
-        u_lo=u_lo,
-        u_hi=u_hi,
-        A=A,
+        u_lo=b.u_lo,
+        u_hi=b.u_hi,
+        A=b.A,
         lower=lower,
         upper=upper,
-        Q_c=np.vstack(Qc_parts),
-        q_c=np.concatenate(qc_parts),
+        Q_c=Q_c,
+        q_c=qc_parts[0] if len(qc_parts) == 1 else np.concatenate(qc_parts),
         n_output_rows=n_out,
+        H=mats.H,
     )
 
 

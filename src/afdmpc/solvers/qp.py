@@ -1,7 +1,8 @@
 """The tracking QP of eqs. (4)-(7), solved by DAQP (a dense active-set solver made for MPC).
 
 DAQP solves ``min 0.5 x'Hx + f'x  s.t.  blower <= A x <= bupper`` with simple bounds first.  The
-Hessian ``2 Q_J`` is fixed per model; only ``f`` and the bounds change per step.  ``Q_J = G'G``
+Hessian ``2 Q_J`` is fixed per model (built once, :func:`~afdmpc.problems.tracking_hessian`, and
+carried by the step); only ``f`` and the bounds change per step.  ``Q_J = G'G``
 is singular when the model has no feedthrough (the last input does not reach the horizon), so a
 Tikhonov term ``eps ||u||^2`` with ``eps = 1e-9 * max(1, max diag Q_J)`` is added: among the
 minimisers it picks (up to that tolerance) the one of least norm, which makes the solution unique
@@ -22,14 +23,11 @@ from typing import Protocol
 import daqp
 import numpy as np
 
-from ..problems import TrackingStep, least_output_widening
+from ..problems import REGULARISATION, TrackingStep, least_output_widening, tracking_hessian
 from .problem import SolveStatus
 
 __all__ = ["QPStatus", "QPResult", "TrackingQPSolver", "solve_tracking_qp", "verified_qp_result",
            "least_output_widening", "REGULARISATION"]
-
-REGULARISATION = 1e-9
-
 
 class QPStatus(enum.StrEnum):
     """DAQP's outcome, as the QP backend reports it."""
@@ -59,25 +57,31 @@ class QPResult:
 _DAQP_INFEASIBLE = (-1,)
 
 
-def _hessian(Q_J: np.ndarray) -> np.ndarray:
-    eps = REGULARISATION * max(1.0, float(np.max(np.diag(Q_J))))
-    return 2.0 * (Q_J + eps * np.eye(Q_J.shape[0]))
+_hessian = tracking_hessian
+
+
+def _writable(array: np.ndarray) -> np.ndarray:
+    """DAQP takes writable buffers only: a shared read-only array is handed over as a copy."""
+    return array if array.flags.writeable else array.copy()
 
 
 def solve_tracking_qp(step: TrackingStep, hessian: np.ndarray | None = None,
                       primal_tol: float = 1e-9) -> QPResult:
     """Solve ``min u'Q_J u + 2 q_J'u`` over the input box and the rows ``lower <= A u <= upper``.
 
-    ``hessian`` may be passed precomputed (``2 (Q_J + eps I)``; see the module docstring).
+    ``hessian`` may be passed precomputed (``2 (Q_J + eps I)``; see the module docstring); by
+    default the step's own (``step.H``, built once per model), else it is formed here.
     Never raises on numerical trouble: the status says what happened.
     """
     start = time.perf_counter()
-    H = _hessian(step.Q_J) if hessian is None else hessian
+    if hessian is None:
+        hessian = _hessian(step.Q_J) if step.H is None else step.H
     f = 2.0 * step.q_J
     bupper = np.concatenate([step.u_hi, step.upper])
     blower = np.concatenate([step.u_lo, step.lower])
     try:
-        x, _fval, exitflag, info = daqp.solve(H, f, step.A, bupper, blower, primal_tol=primal_tol)
+        x, _fval, exitflag, info = daqp.solve(_writable(hessian), f, _writable(step.A), bupper, blower,
+                                              primal_tol=primal_tol)
     except Exception:  # noqa: BLE001 - a solver failure must never escape the control loop
         return QPResult(None, float("nan"), QPStatus.FAILED, 0, 1e3 * (time.perf_counter() - start), -99)
     elapsed = 1e3 * (time.perf_counter() - start)
@@ -85,7 +89,7 @@ def solve_tracking_qp(step: TrackingStep, hessian: np.ndarray | None = None,
     if exitflag in _DAQP_INFEASIBLE:
         return QPResult(None, float("nan"), QPStatus.INFEASIBLE, iterations, elapsed, int(exitflag))
     x = np.asarray(x, dtype=float)
-    if exitflag < 1 or not np.all(np.isfinite(x)):
+    if exitflag < 1 or not np.isfinite(x).all():
         return QPResult(None, float("nan"), QPStatus.FAILED, iterations, elapsed, int(exitflag))
     objective = float(x @ step.Q_J @ x + 2.0 * step.q_J @ x)
     return QPResult(x, objective, QPStatus.OPTIMAL, iterations, elapsed, int(exitflag))
@@ -134,14 +138,14 @@ def verified_qp_result(result: object, step: TrackingStep) -> QPResult:
     if raw.dtype.kind not in "biuf" or raw.shape != (n,):
         return _FAILED
     u = raw.astype(float)  # a copy: the solver may reuse its buffer
-    if not np.all(np.isfinite(u)):
+    if not np.isfinite(u).all():
         return _FAILED
-    scale = 1.0 + float(np.max(np.abs(np.concatenate([step.u_lo, step.u_hi]))))
-    if np.any(u < step.u_lo - _QP_TOL * scale) or np.any(u > step.u_hi + _QP_TOL * scale):
+    scale = 1.0 + float(np.abs(np.concatenate([step.u_lo, step.u_hi])).max())
+    if (u < step.u_lo - _QP_TOL * scale).any() or (u > step.u_hi + _QP_TOL * scale).any():
         return _FAILED
     if step.A.shape[0]:
         Au = step.A @ u
         tol = _QP_TOL * (1.0 + np.abs(Au))
-        if np.any(Au < step.lower - tol) or np.any(Au > step.upper + tol):
+        if (Au < step.lower - tol).any() or (Au > step.upper + tol).any():
             return _FAILED
     return QPResult(u, _real(result.objective), QPStatus.OPTIMAL, iterations, _real(result.solve_ms), exitflag)
