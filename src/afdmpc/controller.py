@@ -230,6 +230,14 @@ class Controller:
         self._siso = (m, p) == (1, 1)
         self._u_min, self._u_max = settings.channels("u_min", m), settings.channels("u_max", m)
         self._du_max = settings.channels("du_max", m)
+        # what the admissibility check and the clip compare with, fixed per controller: the
+        # bounds widened by the tolerance, and for a single input the bounds as floats
+        tol_vector = _FEAS_TOL * (1.0 + np.maximum(np.abs(self._u_min), np.abs(self._u_max)))
+        self._admit_lo, self._admit_hi = self._u_min - tol_vector, self._u_max + tol_vector
+        self._admit_rate = None if self._du_max is None else self._du_max + tol_vector
+        self._scalar = (float(self._u_min[0]), float(self._u_max[0]),
+                        None if self._du_max is None else float(self._du_max[0]))
+        self._scalar_tol = _FEAS_TOL * (1.0 + max(abs(self._scalar[0]), abs(self._scalar[1])))
         self.identifier = Identifier(bank, settings.identification)
         self._tracking: list[TrackingMatrices] = [tracking_matrices(m, settings) for m in bank.models]
         self.discriminator: Discriminator | None = None
@@ -388,8 +396,7 @@ class Controller:
             raise
         except BaseException as exc:  # noqa: BLE001 - whatever went wrong, an input is still due
             chain = [_Candidate(None, Fallback.NONE, note=f"step failed ({exc!r})")]
-        chain += self._last_resorts()
-        chosen = next(c for c in chain if self._admissible(c.plan))
+        chosen = self._choose(chain)
         t_solve = time.perf_counter()
         notes[:0] = [c.note for c in chain[: chain.index(chosen) + 1] if c.note]
         self._record_premium(rho_j, chosen, chain, polytope if result is not None else None)
@@ -403,6 +410,10 @@ class Controller:
         if not self._siso:
             return self._block_reference(r_f)
         T_f = self.settings.horizon
+        if isinstance(r_f, np.ndarray) and r_f.dtype == np.float64 and r_f.shape == (T_f,):  # the usual form
+            if not np.isfinite(r_f).all():
+                raise SettingsError(f"expected {T_f} finite real reference values, got {_brief(r_f)}", field="r_f")
+            return r_f.copy()
         if isinstance(r_f, int) and not isinstance(r_f, bool):  # beyond int64, numpy would make it an object
             try:
                 r_f = float(r_f)
@@ -416,13 +427,16 @@ class Controller:
         except (TypeError, ValueError, OverflowError):
             r_vec = np.zeros(0)
         r_vec = np.broadcast_to(r_vec, (T_f,)) if r_vec.ndim == 0 else r_vec.reshape(-1)
-        if r_vec.shape != (T_f,) or not np.all(np.isfinite(r_vec)):
+        if r_vec.shape != (T_f,) or not np.isfinite(r_vec).all():
             raise SettingsError(f"expected {T_f} finite real reference values, got {_brief(r_f)}", field="r_f")
         return r_vec
 
     def _block_reference(self, r_f: object) -> np.ndarray:
         """``r_f`` with ``p`` outputs: ``(T_f, p)``, a ``p``-vector or a scalar held; stacked ``(T_f p,)``."""
         T_f, p = self.settings.horizon, self.n_outputs
+        if isinstance(r_f, np.ndarray) and r_f.dtype == np.float64 and r_f.shape == (T_f, p) \
+                and np.isfinite(r_f).all():  # the usual form
+            return r_f.flatten()
         try:
             raw = np.asarray(r_f)
             r_arr = raw.astype(float) if raw.dtype.kind in "iuf" else np.zeros((0, 0))
@@ -430,7 +444,7 @@ class Controller:
             r_arr = np.zeros((0, 0))
         if r_arr.ndim == 0 or r_arr.shape == (p,):
             r_arr = np.broadcast_to(r_arr, (T_f, p))
-        if r_arr.shape != (T_f, p) or not np.all(np.isfinite(r_arr)):
+        if r_arr.shape != (T_f, p) or not np.isfinite(r_arr).all():
             raise SettingsError(f"expected finite real reference values of shape ({T_f}, {p}) (T_f samples of"
                                 f" {p} outputs), a {p}-vector or a number, got {_brief(r_f)}", field="r_f")
         return np.array(r_arr, dtype=float).reshape(-1)
@@ -449,7 +463,7 @@ class Controller:
         self._y_hist.append(value)
         if len(self._y_hist) > self.settings.window:
             del self._y_hist[0]
-        return not np.isfinite(value), [note] if note else []
+        return not math.isfinite(value), [note] if note else []
 
     def _diagnose(self, notes: list[str]) -> Diagnosis | None:
         """The diagnosis after ``y(t-1)``: the last step's fit against the sample it did not see.
@@ -529,7 +543,7 @@ class Controller:
             mats = tracking_matrices(ident.models[mode], self.settings)
         else:
             mats = self._tracking[mode]
-        x_hat = ident.x_hat if np.all(np.isfinite(ident.x_hat)) else np.zeros(mats.F.shape[1])
+        x_hat = ident.x_hat if np.isfinite(ident.x_hat).all() else np.zeros(mats.F.shape[1])
         steps: Iterator[tuple[TrackingStep, str]] = soft_output_steps(mats, self.settings, x_hat, r_vec,
                                                                       self._u_prev)
         hard, _ = next(steps)
@@ -603,6 +617,16 @@ class Controller:
         return _Candidate(None, Fallback.NONE, result.status,
                           note=f"{self.settings.kind.value}: {result.status.value}")
 
+    def _choose(self, chain: list[_Candidate]) -> _Candidate:
+        """The first admissible link of ``chain``; the last resorts are appended to it (and
+        built) only when no earlier link is admissible."""
+        for candidate in chain:
+            if self._admissible(candidate.plan):
+                return candidate
+        resorts = self._last_resorts()
+        chain += resorts
+        return next(c for c in resorts if self._admissible(c.plan))
+
     def _last_resorts(self) -> list[_Candidate]:
         """The shifted previous plan, then the last input held (always admissible once clipped)."""
         T_f, m = self.settings.horizon, self.n_inputs
@@ -618,17 +642,16 @@ class Controller:
         the hard input (6) and rate (7) bounds."""
         s = self.settings
         m = self.n_inputs
-        if plan is None or plan.shape != (s.horizon * m,) or not np.all(np.isfinite(plan)):
+        if plan is None or plan.shape != (s.horizon * m,) or not np.isfinite(plan).all():
             return False
         if not self._siso:
             first_vector = plan[:m]
-            tol_vector = _FEAS_TOL * (1.0 + np.maximum(np.abs(self._u_min), np.abs(self._u_max)))
-            inside = np.all((self._u_min - tol_vector <= first_vector) & (first_vector <= self._u_max + tol_vector))
-            rate_ok = self._du_max is None or np.all(np.abs(first_vector - self._u_prev) <= self._du_max + tol_vector)
+            inside = ((self._admit_lo <= first_vector) & (first_vector <= self._admit_hi)).all()
+            rate_ok = self._admit_rate is None or (np.abs(first_vector - self._u_prev) <= self._admit_rate).all()
             return bool(inside and rate_ok)
         first = float(plan[0])
-        u_min, u_max, du_max = self._scalar_bounds()
-        tol = _FEAS_TOL * (1.0 + max(abs(u_min), abs(u_max)))
+        u_min, u_max, du_max = self._scalar
+        tol = self._scalar_tol
         return (u_min - tol <= first <= u_max + tol
                 and (du_max is None or abs(first - self._u_prev) <= du_max + tol))
 
@@ -694,14 +717,10 @@ class Controller:
             u = np.clip(u, self._u_prev - self._du_max, self._u_prev + self._du_max)
         return np.asarray(np.clip(u, self._u_min, self._u_max), dtype=float)
 
-    def _scalar_bounds(self) -> tuple[float, float, float | None]:
-        """The bounds (6)-(7) of a single input as floats."""
-        du_max = None if self._du_max is None else float(self._du_max[0])
-        return float(self._u_min[0]), float(self._u_max[0]), du_max
-
     def _clip(self, u: float) -> float:
-        u_min, u_max, du_max = self._scalar_bounds()
-        if not np.isfinite(u):
+        """``u`` inside the bounds (6)-(7) of a single input (a non-finite ``u`` is replaced by the last input)."""
+        u_min, u_max, du_max = self._scalar
+        if not math.isfinite(u):
             u = self._u_prev
         if du_max is not None:
             u = min(max(u, self._u_prev - du_max), self._u_prev + du_max)

@@ -247,10 +247,11 @@ def simulate(
         cols["y"][k] = y_meas
         cols["y_true"][k] = y_true
         cols["u"][k] = res.u
-        cols["step_ms"][k] = res.timings.get("total", float("nan"))
-        cols["ident_ms"][k] = res.timings.get("identification", float("nan"))
-        cols["qp_ms"][k] = res.timings.get("qp", float("nan"))
-        cols["solve_ms"][k] = res.timings.get("solve", float("nan"))
+        timings = res.timings
+        cols["step_ms"][k] = timings.total
+        cols["ident_ms"][k] = timings.identification
+        cols["qp_ms"][k] = timings.qp
+        cols["solve_ms"][k] = timings.solve
         cols["lower_bound"][k] = res.lower_bound
         cols["objective"][k] = res.objective
         mode[k] = res.mode

@@ -18,6 +18,7 @@ is used for ``objective`` and ``lower_bound`` of every result.
 from __future__ import annotations
 
 import enum
+import functools
 import math
 import numbers
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -303,7 +304,13 @@ class FieldMapping(Mapping[str, Any]):
 
     @classmethod
     def _names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
+        return _field_names(cls)
+
+
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    """The field names of a dataclass, once per class (``fields`` is slow for a per-step lookup)."""
+    return tuple(f.name for f in fields(cls))
 
 
 @dataclass(frozen=True)
