@@ -32,6 +32,7 @@ and the bounds (5)-(7) are per input and per output, repeated over the horizon.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -457,8 +458,7 @@ def discrimination_problem(kind: ControllerKind, polytope: TrackingStep, discrim
     :data:`afdmpc.excitation.PAIR_CUTOFF` is left out.  None: every pair counts alike.
     """
     n = polytope.Q_J.shape[0]
-    none = QuadraticTerms.unchecked(np.zeros((0, n, n)), np.zeros((0, n)), np.zeros(0))
-    terms = separation = none
+    terms = separation = _no_terms(n)
     if kind is ControllerKind.DISCRIMINATING:
         terms = discriminator.terms(t, u_past, scale=rho_j)
         if pair_weights is not None and discriminator.n_forms == discriminator.M and discriminator.M > 1:
@@ -476,6 +476,15 @@ def discrimination_problem(kind: ControllerKind, polytope: TrackingStep, discrim
         separation = discriminator.terms(t, u_past, scale=1.0)
     return DiscriminationProblem.unchecked(polytope.Q_J, polytope.q_J, terms, polytope.Q_c, polytope.q_c,
                                            separation)
+
+
+@functools.lru_cache(maxsize=16)
+def _no_terms(n: int) -> QuadraticTerms:
+    """An empty stack of quadratics in ``n`` variables (read-only, shared)."""
+    arrays = np.zeros((0, n, n)), np.zeros((0, n)), np.zeros(0)
+    for array in arrays:
+        array.setflags(write=False)
+    return QuadraticTerms.unchecked(*arrays)
 
 
 def _weighted_pairs(terms: QuadraticTerms, weights: np.ndarray, M: int) -> QuadraticTerms:

@@ -393,12 +393,23 @@ class DiscriminationResult:
 
 def _real(value: object) -> float:
     """A real number as a float (NaN for anything else, an overflowing int included)."""
+    if type(value) is float:  # the usual case, before the slower checks
+        return value
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         return math.nan
     try:
         return float(value)
     except (OverflowError, TypeError, ValueError):
         return math.nan
+
+
+def _integer(value: object) -> int | None:
+    """An integer (no bool) as an int, else None."""
+    if type(value) is int:  # the usual case, before the slower checks
+        return value
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        return int(value)
+    return None
 
 
 def verified_result(problem: DiscriminationProblem, result: object, method: str = "",
@@ -439,7 +450,7 @@ def verified_result(problem: DiscriminationProblem, result: object, method: str 
         point = raw.astype(float) if raw.dtype.kind in "biuf" and raw.shape == (problem.n,) else None
         claimed_ok = not strict or (math.isfinite(_real(result.objective)) and (
             result.lower_bound is None or not math.isnan(_real(result.lower_bound))))
-        if point is not None and claimed_ok and np.all(np.isfinite(point)) \
+        if point is not None and claimed_ok and np.isfinite(point).all() \
                 and problem.constraint_violation(point) <= FEASIBILITY_TOL:
             from .randomization import objective_value  # compiled; the solvers' own evaluation
 
@@ -470,13 +481,12 @@ def verified_result(problem: DiscriminationProblem, result: object, method: str 
                 status = SolveStatus.SUBOPTIMAL
         else:
             lower_bound = bound
-    rank = result.rank if isinstance(result.rank, numbers.Integral) and not isinstance(result.rank, bool) else None
-    n_draws = result.n_draws if isinstance(result.n_draws, numbers.Integral) and not isinstance(
-        result.n_draws, bool) else 0
+    rank = _integer(result.rank)
+    n_draws = _integer(result.n_draws)
     timings = result.timings if isinstance(result.timings, SolveTimings) else SolveTimings()
     return DiscriminationResult(
         u=u, objective=objective, lower_bound=lower_bound, status=status,
         method=str(result.method) if isinstance(result.method, str) else method,
-        rank=None if rank is None else int(rank), n_draws=int(n_draws), timings=timings,
+        rank=rank, n_draws=0 if n_draws is None else n_draws, timings=timings,
         info=replace(info, **notes) if notes else info,
     )

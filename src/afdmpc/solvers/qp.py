@@ -109,12 +109,20 @@ _QP_TOL = 1e-7
 
 
 def _real(value: object) -> float:
+    if type(value) is float:  # the usual case, before the slower checks
+        return value
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         return float("nan")
     try:
         return float(value)
     except (OverflowError, TypeError, ValueError):
         return float("nan")
+
+
+def _integer(value: object, default: int) -> int:
+    if type(value) is int:  # the usual case, before the slower checks
+        return value
+    return int(value) if isinstance(value, numbers.Integral) else default
 
 
 def verified_qp_result(result: object, step: TrackingStep) -> QPResult:
@@ -126,8 +134,8 @@ def verified_qp_result(result: object, step: TrackingStep) -> QPResult:
     """
     if not isinstance(result, QPResult) or not isinstance(result.status, QPStatus):
         return _FAILED
-    iterations = int(result.iterations) if isinstance(result.iterations, numbers.Integral) else 0
-    exitflag = int(result.exitflag) if isinstance(result.exitflag, numbers.Integral) else -99
+    iterations = _integer(result.iterations, 0)
+    exitflag = _integer(result.exitflag, -99)
     if result.status is not QPStatus.OPTIMAL:
         return QPResult(None, float("nan"), result.status, iterations, _real(result.solve_ms), exitflag)
     try:
