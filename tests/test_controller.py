@@ -153,3 +153,25 @@ def test_construction_errors(bank):
     ctrl = Controller(bank, ControllerSettings())
     with pytest.raises(SettingsError, match="r_f"):
         ctrl.step(None, np.ones(3))
+
+
+def test_a_reference_array_is_read_not_kept(bank):
+    """The fast path of a float reference copies it: changing the caller's array afterwards
+    changes nothing, and a non-finite entry is refused before the history changes."""
+    s = ControllerSettings(kind="plain", horizon=6, window=4)
+    a, b = Controller(bank, s), Controller(bank, s)
+    r = np.ones(6)
+    y = None
+    for _ in range(5):
+        ra = a.step(y, r)
+        r[:] = 5.0  # after the step
+        rb = b.step(y, np.ones(6))
+        r[:] = 1.0
+        assert ra.u == rb.u
+        y = 0.5
+    bad = np.ones(6)
+    bad[2] = np.nan
+    t = a.t
+    with pytest.raises(SettingsError, match="r_f"):
+        a.step(y, bad)
+    assert a.t == t

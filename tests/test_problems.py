@@ -156,3 +156,54 @@ def test_discrimination_problem_of_each_kind(kind):
         assert len(problem.terms) == 0 and len(problem.separation) > 0
         assert problem.objective(u) == pytest.approx(J, rel=1e-12)
     np.testing.assert_array_equal(problem.Q_c, step.Q_c)
+
+
+@pytest.mark.parametrize("bounds", [
+    {},  # the input box only
+    {"du_max": 0.4},
+    {"du_max": 0.4, "y_min": -0.5, "y_max": 1.5},  # two-sided output rows: Q_c is fixed
+    {"y_max": 1.5},  # one-sided: the missing side moves with the free response
+    {"u_min": -np.inf, "u_max": np.inf, "y_min": -1.0},  # the plain controller's unbounded box
+])
+def test_bounds_built_once_give_the_step_built_afresh(bounds):
+    """The constant part of the constraints, built with the matrices (StepBounds), gives the same
+    step, bit for bit, as bounds built for a copy of the settings; it is shared and read-only."""
+    from afdmpc.problems import step_bounds, tracking_hessian
+
+    model = pitch_actuator(0.6, 11.11, 0.01)
+    s = ControllerSettings(horizon=5, window=5, rho_u=0.3, **bounds)
+    with np.errstate(invalid="ignore"):  # an unbounded box: NaN rows (the plain controller's)
+        mats = tracking_matrices(model, s)
+    assert mats.bounds is not None and mats.bounds.settings is s
+    np.testing.assert_array_equal(mats.H, tracking_hessian(mats.Q_J))
+    copy = s.replace()  # equal settings, another object: its bounds are built for the step
+    assert copy is not s
+    rng = np.random.default_rng(7)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for _ in range(3):
+            x, r, u_prev = rng.normal(size=2), rng.normal(size=5), float(rng.uniform(-1, 1))
+            cached = tracking_step(mats, s, x, r, u_prev)
+            fresh = tracking_step(mats, copy, x, r, u_prev)
+            for name in ("q_J", "constant", "u_lo", "u_hi", "A", "lower", "upper", "Q_c", "q_c"):
+                np.testing.assert_array_equal(getattr(cached, name), getattr(fresh, name), err_msg=name)
+            assert cached.u_lo is mats.bounds.u_lo and cached.A is mats.bounds.A
+            for shared in (cached.u_lo, cached.u_hi, cached.A, mats.H, mats.bounds.Qc_box):
+                assert not shared.flags.writeable
+            # the QP copies what DAQP may write into: the shared Hessian is unchanged by a solve
+            H = mats.H.copy()
+            assert solve_tracking_qp(cached).status is not QPStatus.FAILED
+            np.testing.assert_array_equal(mats.H, H)
+    widened = step_bounds(mats, s, output_widen=0.25)
+    if widened.outputs is not None:
+        step = tracking_step(mats, s, np.zeros(2), np.ones(5), 0.0, output_widen=0.25)
+        np.testing.assert_array_equal(step.upper[-5:], widened.outputs.hi - step.free_response)
+
+
+def test_bounds_of_other_settings_are_not_taken_from_the_cache():
+    model = pitch_actuator(0.6, 11.11, 0.01)
+    narrow = ControllerSettings(horizon=4, window=4, u_min=-1.0, u_max=1.0)
+    wide = narrow.replace(u_min=-3.0, u_max=3.0, du_max=0.5)
+    mats = tracking_matrices(model, narrow)
+    step = tracking_step(mats, wide, np.zeros(2), np.ones(4), 0.0)
+    np.testing.assert_array_equal(step.u_lo, np.full(4, -3.0))
+    assert step.A.shape == (4, 4)  # the rate rows of the other settings

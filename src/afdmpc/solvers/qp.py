@@ -29,6 +29,7 @@ from .problem import SolveStatus
 __all__ = ["QPStatus", "QPResult", "TrackingQPSolver", "solve_tracking_qp", "verified_qp_result",
            "least_output_widening", "REGULARISATION"]
 
+
 class QPStatus(enum.StrEnum):
     """DAQP's outcome, as the QP backend reports it."""
 
@@ -39,7 +40,11 @@ class QPStatus(enum.StrEnum):
     @property
     def solve_status(self) -> SolveStatus:
         """The public status (the one mapping of the QP's statuses)."""
-        return SolveStatus(self.value)
+        return _PUBLIC_STATUS[self]
+
+
+#: Each QP status as the public status of the same value (looked up once, not per step).
+_PUBLIC_STATUS = {status: SolveStatus(status.value) for status in QPStatus}
 
 
 @dataclass(frozen=True, eq=False)
