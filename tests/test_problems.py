@@ -193,10 +193,10 @@ def test_bounds_built_once_give_the_step_built_afresh(bounds):
             H = mats.H.copy()
             assert solve_tracking_qp(cached).status is not QPStatus.FAILED
             np.testing.assert_array_equal(mats.H, H)
-    widened = step_bounds(mats, s, output_widen=0.25)
-    if widened.outputs is not None:
-        step = tracking_step(mats, s, np.zeros(2), np.ones(5), 0.0, output_widen=0.25)
-        np.testing.assert_array_equal(step.upper[-5:], widened.outputs.hi - step.free_response)
+        widened = step_bounds(mats, s, output_widen=0.25)
+        if widened.outputs is not None:
+            step = tracking_step(mats, s, np.zeros(2), np.ones(5), 0.0, output_widen=0.25)
+            np.testing.assert_array_equal(step.upper[-5:], widened.outputs.hi - step.free_response)
 
 
 def test_bounds_of_other_settings_are_not_taken_from_the_cache():
