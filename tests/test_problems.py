@@ -207,3 +207,27 @@ def test_bounds_of_other_settings_are_not_taken_from_the_cache():
     step = tracking_step(mats, wide, np.zeros(2), np.ones(4), 0.0)
     np.testing.assert_array_equal(step.u_lo, np.full(4, -3.0))
     assert step.A.shape == (4, 4)  # the rate rows of the other settings
+
+
+@pytest.mark.parametrize("bounds", [{}, {"du_max": 0.4, "y_min": -0.5, "y_max": 1.5}, {"y_max": 1.5}])
+@pytest.mark.parametrize("kind", ["discriminating", "hard-all"])
+def test_the_solvers_see_the_same_array_kinds_on_every_path(bounds, kind):
+    """The compiled kernels are specialised on whether an array is read-only: the problem of a
+    step holds its own writable polytope and term arrays whether the step's rows were shared
+    (built once) or built for the step, so that no step compiles a second specialisation."""
+    from afdmpc.discrimination import Discriminator
+    from afdmpc.problems import discrimination_problem
+    from afdmpc.settings import ControllerKind
+
+    models = [pitch_actuator(0.6, 11.11, 0.01, name="a"), pitch_actuator(0.45, 5.73, 0.01, name="b")]
+    s = ControllerSettings(kind=kind, horizon=6, window=4, **bounds)
+    disc = Discriminator(models, 4, 6, s.rho_x)
+    step = tracking_step(tracking_matrices(models[0], s), s, np.zeros(2), np.ones(6), 0.0)
+    problem = discrimination_problem(ControllerKind(kind), step, disc, 5, np.array([0.1, -0.2, 0.3]),
+                                     rho_j=2.0, soft_penalty=3.0)
+    for array in (problem.Q_c, problem.q_c, problem.q_J, problem.terms.M, problem.terms.m, problem.terms.z,
+                  problem.separation.M, problem.separation.m, problem.separation.z):
+        assert array.flags.writeable
+    assert not problem.Q_J.flags.writeable  # shared by every step, as it has always been
+    np.testing.assert_array_equal(problem.Q_c, step.Q_c)
+    np.testing.assert_array_equal(problem.q_c, step.q_c)

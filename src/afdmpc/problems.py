@@ -474,17 +474,22 @@ def discrimination_problem(kind: ControllerKind, polytope: TrackingStep, discrim
         separation = discriminator.terms_next(t, u_past, scale=1.0)
     elif kind is ControllerKind.HARD_ALL:
         separation = discriminator.terms(t, u_past, scale=1.0)
-    return DiscriminationProblem.unchecked(polytope.Q_J, polytope.q_J, terms, polytope.Q_c, polytope.q_c,
-                                           separation)
+    # The polytope's rows as writable arrays of the problem's own, as the solvers have always been
+    # given them (the step's are shared and read-only): the compiled kernels are specialised on
+    # whether an array is read-only, and a second specialisation would be compiled in the loop.
+    return DiscriminationProblem.unchecked(polytope.Q_J, polytope.q_J, terms, _own(polytope.Q_c),
+                                           _own(polytope.q_c), separation)
+
+
+def _own(array: np.ndarray) -> np.ndarray:
+    return array if array.flags.writeable else array.copy()
 
 
 @functools.lru_cache(maxsize=16)
 def _no_terms(n: int) -> QuadraticTerms:
-    """An empty stack of quadratics in ``n`` variables (read-only, shared)."""
-    arrays = np.zeros((0, n, n)), np.zeros((0, n)), np.zeros(0)
-    for array in arrays:
-        array.setflags(write=False)
-    return QuadraticTerms.unchecked(*arrays)
+    """An empty stack of quadratics in ``n`` variables, shared: it has no entry to write into,
+    so it stays writable, as the solvers' compiled kernels are specialised for."""
+    return QuadraticTerms.unchecked(np.zeros((0, n, n)), np.zeros((0, n)), np.zeros(0))
 
 
 def _weighted_pairs(terms: QuadraticTerms, weights: np.ndarray, M: int) -> QuadraticTerms:
