@@ -410,7 +410,7 @@ class Controller:
         if not self._siso:
             return self._block_reference(r_f)
         T_f = self.settings.horizon
-        if isinstance(r_f, np.ndarray) and r_f.dtype == np.float64 and r_f.shape == (T_f,):  # the usual form
+        if type(r_f) is np.ndarray and r_f.dtype == np.float64 and r_f.shape == (T_f,):  # the usual form
             if not np.isfinite(r_f).all():
                 raise SettingsError(f"expected {T_f} finite real reference values, got {_brief(r_f)}", field="r_f")
             return r_f.copy()
@@ -434,7 +434,7 @@ class Controller:
     def _block_reference(self, r_f: object) -> np.ndarray:
         """``r_f`` with ``p`` outputs: ``(T_f, p)``, a ``p``-vector or a scalar held; stacked ``(T_f p,)``."""
         T_f, p = self.settings.horizon, self.n_outputs
-        if isinstance(r_f, np.ndarray) and r_f.dtype == np.float64 and r_f.shape == (T_f, p) \
+        if type(r_f) is np.ndarray and r_f.dtype == np.float64 and r_f.shape == (T_f, p) \
                 and np.isfinite(r_f).all():  # the usual form
             return r_f.flatten()
         try:
