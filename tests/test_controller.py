@@ -175,3 +175,18 @@ def test_a_reference_array_is_read_not_kept(bank):
     with pytest.raises(SettingsError, match="r_f"):
         a.step(y, bad)
     assert a.t == t
+
+
+def test_a_fitted_models_matrices_are_kept_while_the_fit_gives_the_same_model():
+    from afdmpc.scenario import load_scenario
+
+    sc = load_scenario("pitch-fault-vicinity")
+    ctrl = Controller(sc.bank, sc.controller.replace(kind="plain"))
+    mode = 0
+    family, theta = sc.bank.modes[mode].family, np.array(sc.bank.modes[mode].theta)
+    fitted = family(1.05 * theta)
+    first = ctrl._fitted_matrices(mode, fitted)
+    assert ctrl._fitted_matrices(mode, fitted) is first  # the same model: the same matrices
+    np.testing.assert_array_equal(first.G, fitted.lift(ctrl.settings.horizon).G)
+    assert first.bounds is ctrl._tracking[mode].bounds  # no output bounds: the mode's own
+    assert ctrl._fitted_matrices(mode, family(0.95 * theta)) is not first

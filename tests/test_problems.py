@@ -231,3 +231,24 @@ def test_the_solvers_see_the_same_array_kinds_on_every_path(bounds, kind):
     assert not problem.Q_J.flags.writeable  # shared by every step, as it has always been
     np.testing.assert_array_equal(problem.Q_c, step.Q_c)
     np.testing.assert_array_equal(problem.q_c, step.q_c)
+
+
+def test_bounds_that_do_not_depend_on_the_model_are_taken_from_another_model():
+    """``bounds_from``: without output bounds the box and rate rows depend on the settings
+    alone, so a fitted model of a family takes its mode's; with output bounds they are built."""
+    a, b = pitch_actuator(0.6, 11.11, 0.01), pitch_actuator(0.45, 5.73, 0.01)
+    s = ControllerSettings(horizon=5, window=5, du_max=0.4)
+    nominal = tracking_matrices(a, s)
+    fitted = tracking_matrices(b, s, bounds_from=nominal)
+    assert fitted.bounds is nominal.bounds
+    alone = tracking_matrices(b, s)
+    x, r = np.array([0.1, -0.2]), np.ones(5)
+    for name in ("q_J", "u_lo", "A", "lower", "upper", "Q_c", "q_c"):
+        np.testing.assert_array_equal(getattr(tracking_step(fitted, s, x, r, 0.2), name),
+                                      getattr(tracking_step(alone, s, x, r, 0.2), name), err_msg=name)
+    bounded = s.replace(y_max=1.5)
+    assert tracking_matrices(b, bounded, bounds_from=tracking_matrices(a, bounded)).bounds.outputs is not None
+    assert tracking_matrices(b, bounded, bounds_from=tracking_matrices(a, bounded)).bounds is not \
+        tracking_matrices(a, bounded).bounds
+    other = s.replace(du_max=0.2)  # other settings: their own bounds
+    assert tracking_matrices(b, other, bounds_from=nominal).bounds.settings is other

@@ -53,7 +53,7 @@ from .discrimination import Discriminator, check_discrimination_size
 from .errors import AfdmpcError, SettingsError, SolverUnavailableError
 from .excitation import ExcitationScheduler, pair_plausibility
 from .identification import Identification, Identifier
-from .models import ModelBank
+from .models import LTIModel, ModelBank
 from .problems import TrackingMatrices, TrackingStep, discrimination_problem, soft_output_steps, tracking_matrices
 from .settings import (
     RHO_J_AUTO,
@@ -240,6 +240,8 @@ class Controller:
         self._scalar_tol = _FEAS_TOL * (1.0 + max(abs(self._scalar[0]), abs(self._scalar[1])))
         self.identifier = Identifier(bank, settings.identification)
         self._tracking: list[TrackingMatrices] = [tracking_matrices(m, settings) for m in bank.models]
+        # a family's mode: its last fitted model and that model's matrices (rebuilt when the fit moves)
+        self._fitted_tracking: dict[int, tuple[LTIModel, TrackingMatrices]] = {}
         self.discriminator: Discriminator | None = None
         self.rho_j = float("nan")
         self.excitation: ExcitationScheduler | None = None
@@ -539,8 +541,9 @@ class Controller:
         """The plain tracking QP (4)-(7) under the soft output-bound rule: the plain controller's
         answer and everyone's first fallback.  Also the polytope it solved, and the hard one."""
         mode = ident.mode
-        if self.bank.modes[mode].family is not None and ident.models[mode] is not self.bank.models[mode]:
-            mats = tracking_matrices(ident.models[mode], self.settings)
+        model = ident.models[mode]
+        if self.bank.modes[mode].family is not None and model is not self.bank.models[mode]:
+            mats = self._fitted_matrices(mode, model)
         else:
             mats = self._tracking[mode]
         x_hat = ident.x_hat if np.isfinite(ident.x_hat).all() else np.zeros(mats.F.shape[1])
@@ -557,6 +560,16 @@ class Controller:
         fallback = Fallback.PLAIN_QP if self.settings.kind.is_nonconvex else Fallback.NONE
         plain = _Candidate(qp.u, fallback, qp.status.solve_status, qp.objective)
         return plain, step, hard
+
+    def _fitted_matrices(self, mode: int, model: LTIModel) -> TrackingMatrices:
+        """The tracking matrices of a family's fitted model: built when the fit gives a new model,
+        kept while it gives the same one (models are immutable)."""
+        last = self._fitted_tracking.get(mode)
+        if last is not None and last[0] is model:
+            return last[1]
+        mats = tracking_matrices(model, self.settings, bounds_from=self._tracking[mode])
+        self._fitted_tracking[mode] = (model, mats)
+        return mats
 
     def _call_qp(self, step: TrackingStep) -> QPResult:
         try:

@@ -153,12 +153,16 @@ class TrackingMatrices:
     bounds: StepBounds | None = None
 
 
-def tracking_matrices(model: LTIModel, settings: ControllerSettings) -> TrackingMatrices:
+def tracking_matrices(model: LTIModel, settings: ControllerSettings, *,
+                      bounds_from: TrackingMatrices | None = None) -> TrackingMatrices:
     """Build ``F_f, G_f, Xi, Q_J``, the QP's Hessian and the constant bounds for ``model`` over
     the horizon ``T_f`` (once per model).
 
     With ``m`` inputs and ``p`` outputs the block forms of the module docstring; the output
     weights ``W`` are ``settings.output_weights`` (None: ``W = I``, the paper's cost).
+    ``bounds_from``: the matrices of another model of the same shape, built with the same
+    settings, whose bounds are taken as they are when they do not depend on the model (no
+    output bounds: the input box and the rate rows depend on the settings alone).
     """
     T_f = settings.horizon
     m, p = model.n_inputs, model.n_outputs
@@ -180,6 +184,10 @@ def tracking_matrices(model: LTIModel, settings: ControllerSettings) -> Tracking
         array.setflags(write=False)
     mats = TrackingMatrices(F=F, G=G, Xi=Xi, Q_J=Q_J, GtF=GtF, Gt=Gt, Xi_e1=Xi_e1,
                             n_inputs=m, n_outputs=p, weights=weights, H=H)
+    same_shape = bounds_from is not None and (bounds_from.n_inputs, bounds_from.n_outputs) == (m, p)
+    shared = bounds_from.bounds if bounds_from is not None and same_shape else None
+    if shared is not None and shared.settings is settings and shared.outputs is None:
+        return replace(mats, bounds=shared)
     return replace(mats, bounds=step_bounds(mats, settings))  # the bounds need G and Xi
 
 
