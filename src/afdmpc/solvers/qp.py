@@ -1,7 +1,8 @@
 """The tracking QP of eqs. (4)-(7), solved by DAQP (a dense active-set solver made for MPC).
 
 DAQP solves ``min 0.5 x'Hx + f'x  s.t.  blower <= A x <= bupper`` with simple bounds first.  The
-Hessian ``2 Q_J`` is fixed per model; only ``f`` and the bounds change per step.  ``Q_J = G'G``
+Hessian ``2 Q_J`` is fixed per model (built once, :func:`~afdmpc.problems.tracking_hessian`, and
+carried by the step); only ``f`` and the bounds change per step.  ``Q_J = G'G``
 is singular when the model has no feedthrough (the last input does not reach the horizon), so a
 Tikhonov term ``eps ||u||^2`` with ``eps = 1e-9 * max(1, max diag Q_J)`` is added: among the
 minimisers it picks (up to that tolerance) the one of least norm, which makes the solution unique
@@ -22,13 +23,11 @@ from typing import Protocol
 import daqp
 import numpy as np
 
-from ..problems import TrackingStep, least_output_widening
+from ..problems import REGULARISATION, TrackingStep, least_output_widening, tracking_hessian
 from .problem import SolveStatus
 
 __all__ = ["QPStatus", "QPResult", "TrackingQPSolver", "solve_tracking_qp", "verified_qp_result",
            "least_output_widening", "REGULARISATION"]
-
-REGULARISATION = 1e-9
 
 
 class QPStatus(enum.StrEnum):
@@ -41,7 +40,11 @@ class QPStatus(enum.StrEnum):
     @property
     def solve_status(self) -> SolveStatus:
         """The public status (the one mapping of the QP's statuses)."""
-        return SolveStatus(self.value)
+        return _PUBLIC_STATUS[self]
+
+
+#: Each QP status as the public status of the same value (looked up once, not per step).
+_PUBLIC_STATUS = {status: SolveStatus(status.value) for status in QPStatus}
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,25 +62,31 @@ class QPResult:
 _DAQP_INFEASIBLE = (-1,)
 
 
-def _hessian(Q_J: np.ndarray) -> np.ndarray:
-    eps = REGULARISATION * max(1.0, float(np.max(np.diag(Q_J))))
-    return 2.0 * (Q_J + eps * np.eye(Q_J.shape[0]))
+_hessian = tracking_hessian
+
+
+def _writable(array: np.ndarray) -> np.ndarray:
+    """DAQP takes writable buffers only: a shared read-only array is handed over as a copy."""
+    return array if array.flags.writeable else array.copy()
 
 
 def solve_tracking_qp(step: TrackingStep, hessian: np.ndarray | None = None,
                       primal_tol: float = 1e-9) -> QPResult:
     """Solve ``min u'Q_J u + 2 q_J'u`` over the input box and the rows ``lower <= A u <= upper``.
 
-    ``hessian`` may be passed precomputed (``2 (Q_J + eps I)``; see the module docstring).
+    ``hessian`` may be passed precomputed (``2 (Q_J + eps I)``; see the module docstring); by
+    default the step's own (``step.H``, built once per model), else it is formed here.
     Never raises on numerical trouble: the status says what happened.
     """
     start = time.perf_counter()
-    H = _hessian(step.Q_J) if hessian is None else hessian
+    if hessian is None:
+        hessian = _hessian(step.Q_J) if step.H is None else step.H
     f = 2.0 * step.q_J
     bupper = np.concatenate([step.u_hi, step.upper])
     blower = np.concatenate([step.u_lo, step.lower])
     try:
-        x, _fval, exitflag, info = daqp.solve(H, f, step.A, bupper, blower, primal_tol=primal_tol)
+        x, _fval, exitflag, info = daqp.solve(_writable(hessian), f, _writable(step.A), bupper, blower,
+                                              primal_tol=primal_tol)
     except Exception:  # noqa: BLE001 - a solver failure must never escape the control loop
         return QPResult(None, float("nan"), QPStatus.FAILED, 0, 1e3 * (time.perf_counter() - start), -99)
     elapsed = 1e3 * (time.perf_counter() - start)
@@ -85,7 +94,7 @@ def solve_tracking_qp(step: TrackingStep, hessian: np.ndarray | None = None,
     if exitflag in _DAQP_INFEASIBLE:
         return QPResult(None, float("nan"), QPStatus.INFEASIBLE, iterations, elapsed, int(exitflag))
     x = np.asarray(x, dtype=float)
-    if exitflag < 1 or not np.all(np.isfinite(x)):
+    if exitflag < 1 or not np.isfinite(x).all():
         return QPResult(None, float("nan"), QPStatus.FAILED, iterations, elapsed, int(exitflag))
     objective = float(x @ step.Q_J @ x + 2.0 * step.q_J @ x)
     return QPResult(x, objective, QPStatus.OPTIMAL, iterations, elapsed, int(exitflag))
@@ -105,12 +114,20 @@ _QP_TOL = 1e-7
 
 
 def _real(value: object) -> float:
+    if type(value) is float:  # the usual case, before the slower checks
+        return value
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         return float("nan")
     try:
         return float(value)
     except (OverflowError, TypeError, ValueError):
         return float("nan")
+
+
+def _integer(value: object, default: int) -> int:
+    if type(value) is int:  # the usual case, before the slower checks
+        return value
+    return int(value) if isinstance(value, numbers.Integral) else default
 
 
 def verified_qp_result(result: object, step: TrackingStep) -> QPResult:
@@ -122,8 +139,8 @@ def verified_qp_result(result: object, step: TrackingStep) -> QPResult:
     """
     if not isinstance(result, QPResult) or not isinstance(result.status, QPStatus):
         return _FAILED
-    iterations = int(result.iterations) if isinstance(result.iterations, numbers.Integral) else 0
-    exitflag = int(result.exitflag) if isinstance(result.exitflag, numbers.Integral) else -99
+    iterations = _integer(result.iterations, 0)
+    exitflag = _integer(result.exitflag, -99)
     if result.status is not QPStatus.OPTIMAL:
         return QPResult(None, float("nan"), result.status, iterations, _real(result.solve_ms), exitflag)
     try:
@@ -134,14 +151,14 @@ def verified_qp_result(result: object, step: TrackingStep) -> QPResult:
     if raw.dtype.kind not in "biuf" or raw.shape != (n,):
         return _FAILED
     u = raw.astype(float)  # a copy: the solver may reuse its buffer
-    if not np.all(np.isfinite(u)):
+    if not np.isfinite(u).all():
         return _FAILED
-    scale = 1.0 + float(np.max(np.abs(np.concatenate([step.u_lo, step.u_hi]))))
-    if np.any(u < step.u_lo - _QP_TOL * scale) or np.any(u > step.u_hi + _QP_TOL * scale):
+    scale = 1.0 + float(np.abs(np.concatenate([step.u_lo, step.u_hi])).max())
+    if (u < step.u_lo - _QP_TOL * scale).any() or (u > step.u_hi + _QP_TOL * scale).any():
         return _FAILED
     if step.A.shape[0]:
         Au = step.A @ u
         tol = _QP_TOL * (1.0 + np.abs(Au))
-        if np.any(Au < step.lower - tol) or np.any(Au > step.upper + tol):
+        if (Au < step.lower - tol).any() or (Au > step.upper + tol).any():
             return _FAILED
     return QPResult(u, _real(result.objective), QPStatus.OPTIMAL, iterations, _real(result.solve_ms), exitflag)
