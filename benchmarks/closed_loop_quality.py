@@ -4,15 +4,16 @@ Runs each scenario with the discriminating controller (noiseless and with measur
 records the problem (13) of every step, and solves each recorded problem with
 
 * ``sdr`` (the paper's method: relaxation (14) and Algorithm 1),
-* ``refined`` (the library's default: ``sdr`` and the convex-concave refinement),
-* ``refined+vs``: ``refined``, then, on a step whose certified gap is above ``--vs-gap``, the
-  refinement from the best ``--vs-starts`` box vertices with at most two switches
+* ``refined-vs0``: ``sdr`` and the convex-concave refinement from the best draws alone,
+* ``refined`` (the library's default): the same, then, on a step whose certified gap is still
+  above :data:`~afdmpc.solvers.multistart.VERTEX_GAP`, the refinement from the best
+  ``--vs-starts`` box vertices with at most two switches
   (:func:`afdmpc.solvers.multistart.multi_start`; deterministic, no deadline),
 * ``refined+bb``: ``solve_discrimination`` with a deadline ``--budget-ms`` after its start (or, with
   ``--nodes N``, with at most N nodes and no deadline: independent of the load):
   ``refined``, then, while the certified gap is above ``--tol``, the branch and bound of
   :mod:`afdmpc.solvers.branch_bound` (the step's own relaxation as its root; it starts with the
-  vertex starts too) until the deadline.
+  vertex starts first) until the deadline.
 
 The reference optimum of a step is the best point of all these and of a long branch and bound
 (``--reference-ms``; optionally SCIP too, ``--scip``), and it is *certified* when a lower bound
@@ -26,7 +27,7 @@ it), with the median and 99th percentile of its CPU time (less sensitive to a lo
 
     python benchmarks/closed_loop_quality.py [--scenario pitch-fault pitch-fault-mismatch]
         [--noise 0 0.01] [--draws 50] [--budget-ms 5 | --nodes 8] [--reference-ms 2000] [--scip]
-        [--vs-gap 1e-3] [--vs-starts 4]
+        [--vs-starts 4]
 
 Times are wall times of one process; on a loaded machine they are noisy (compare the shares).
 """
@@ -48,11 +49,10 @@ from afdmpc.simulation import simulate  # noqa: E402
 from afdmpc.solvers.branch_bound import BranchBoundSettings, branch_and_bound  # noqa: E402
 from afdmpc.solvers.branch_bound import warm_up as warm_up_bb  # noqa: E402
 from afdmpc.solvers.discrimination_solver import solve_discrimination, warm_up  # noqa: E402
-from afdmpc.solvers.multistart import multi_start  # noqa: E402
 from afdmpc.solvers.multistart import warm_up as warm_up_vertices  # noqa: E402
 from afdmpc.solvers.problem import DiscriminationProblem, SolveStatus  # noqa: E402
 
-METHODS = ("sdr", "refined", "refined+vs", "refined+bb")
+METHODS = ("sdr", "refined-vs0", "refined", "refined+bb")
 
 
 def record(name: str, noise: float, draws: int) -> list[DiscriminationProblem]:
@@ -99,25 +99,16 @@ def study(name: str, noise: float, args) -> None:
                                         for m in METHODS}
     reference, certified = [], []
     for k, problem in enumerate(problems):
-        for m in ("sdr", "refined"):
+        for m, options in (("sdr", {"method": "sdr"}), ("refined-vs0", {"method": "refined", "vertex_starts": 0}),
+                           ("refined", {"method": "refined", "vertex_starts": args.vs_starts})):
             t0, c0 = time.perf_counter(), time.thread_time()
-            r = solve_discrimination(problem, method=m, n_draws=args.draws, seed=k)
+            r = solve_discrimination(problem, n_draws=args.draws, seed=k, **options)
             ms, cpu = 1e3 * (time.perf_counter() - t0), 1e3 * (time.thread_time() - c0)
             rows[m]["ms"].append(ms)
             rows[m]["cpu"].append(cpu)
             rows[m]["obj"].append(r.objective if r.u is not None else np.inf)
             rows[m]["gap"].append(r.relative_gap if r.relative_gap is not None else np.inf)
             rows[m]["nodes"].append(0)
-        # refined+vs: the refined result above, then the vertex starts on a loose step
-        t0, c0 = time.perf_counter(), time.thread_time()
-        obj, gap = rows["refined"]["obj"][-1], rows["refined"]["gap"][-1]
-        if r.u is not None and gap > args.vs_gap:
-            vs = multi_start(problem, r.u, r.objective, n_starts=args.vs_starts)
-            if vs.improved and r.lower_bound is not None:
-                obj, gap = vs.objective, (vs.objective - r.lower_bound) / max(1.0, abs(vs.objective))
-        for key, value in (("obj", obj), ("gap", gap), ("ms", ms + 1e3 * (time.perf_counter() - t0)),
-                           ("cpu", cpu + 1e3 * (time.thread_time() - c0)), ("nodes", 0)):
-            rows["refined+vs"][key].append(value)
         obj, gap, ms, cpu, nodes = solve_with_budget(problem, args.draws, k, args.budget_ms, args.tol, args.nodes)
         for key, value in (("obj", obj), ("gap", np.inf if gap is None else gap), ("ms", ms), ("cpu", cpu),
                            ("nodes", nodes)):
@@ -177,9 +168,8 @@ def main() -> None:
     ap.add_argument("--scip", action="store_true", help="also run SCIP for the reference")
     ap.add_argument("--time-limit", type=float, default=20.0, help="SCIP time limit per problem (s)")
     ap.add_argument("--tol", type=float, default=1e-4)
-    ap.add_argument("--vs-gap", type=float, default=1e-3,
-                    help="refined+vs: run the vertex starts on steps whose certified gap is above this")
-    ap.add_argument("--vs-starts", type=int, default=4, help="refined+vs: refinements from the best vertices")
+    ap.add_argument("--vs-starts", type=int, default=4,
+                    help="refined: refinements from the best box vertices on a loose step (vertex_starts)")
     args = ap.parse_args()
     warm_up()
     warm_up_bb()  # compile the node paths outside the timings

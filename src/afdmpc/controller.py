@@ -39,6 +39,7 @@ and the histories hold rows (``u_past`` is ``(k, m)``).  A SISO bank keeps the f
 from __future__ import annotations
 
 import enum
+import functools
 import math
 import numbers
 import time
@@ -66,7 +67,7 @@ from .settings import (
     VDForm,
     check_draws,
 )
-from .solvers.discrimination_solver import solve_discrimination, warm_up
+from .solvers.discrimination_solver import WorkingSetMemory, solve_discrimination, warm_up
 from .solvers.problem import (
     DiscriminationProblem,
     DiscriminationResult,
@@ -278,7 +279,11 @@ class Controller:
         self._budget_s = None if settings.time_budget_ms is None else 1e-3 * settings.time_budget_ms
         # the default solver verifies its own answers (verified_result); an injected one is
         # checked here, at its boundary, with the same function
-        self._solve: DiscriminationSolver = solve_discrimination if solve_fn is None else _Checked(solve_fn)
+        # the built-in solver remembers the rows its constraint generation needed at the last
+        # relaxation of the same shape (one memory per controller: runs stay reproducible)
+        self._sdp_memory = WorkingSetMemory()
+        self._solve: DiscriminationSolver = (functools.partial(solve_discrimination, memory=self._sdp_memory)
+                                             if solve_fn is None else _Checked(solve_fn))
         self._qp: TrackingQPSolver = solve_tracking_qp if qp_fn is None else qp_fn
         self.reset()
         if settings.kind.is_nonconvex and solve_fn is None:
@@ -313,6 +318,7 @@ class Controller:
         self._fit_stale = False
         self._problem: DiscriminationProblem | None = None
         self._plan: np.ndarray | None = None
+        self._sdp_memory.clear()
         if self.diagnoser is not None:
             self.diagnoser.reset()
         if self.excitation is not None:

@@ -337,6 +337,13 @@ class SolverSettings:
     bb_time_ms
         Largest wall time of the branch and bound, from its start (None: what is left until the
         deadline or the budget).  Not a time limit by itself for ``"deadline"``.
+    vertex_starts
+        ``"refined"``: when the certified relative gap after the refinement is still above
+        :data:`~afdmpc.solvers.multistart.VERTEX_GAP`, refine also from the best
+        ``vertex_starts`` vertices of the input box that switch at most twice over the horizon
+        (:func:`~afdmpc.solvers.multistart.multi_start`; 0: never).  Never worse than the point
+        it starts from; on the example's closed loops it reaches the certified optimum on the
+        few steps where the refinement from the draws stops at a local minimum.
     global_time_limit_s
         ``"global"`` without a budget: SCIP's time limit.
     """
@@ -354,6 +361,7 @@ class SolverSettings:
     bb_gap: float = 1e-4
     bb_max_nodes: int = 64
     bb_time_ms: float | None = None
+    vertex_starts: int = 4
     global_time_limit_s: float = 60.0
 
     def __post_init__(self) -> None:
@@ -375,6 +383,7 @@ class SolverSettings:
         set_(self, "bb_max_nodes", integer_setting("bb_max_nodes", self.bb_max_nodes, 0, 1_000_000))
         bb_time = number_setting("bb_time_ms", self.bb_time_ms, optional=True, lo=0.0, strict=True)
         set_(self, "bb_time_ms", None if bb_time is None or math.isinf(bb_time) else bb_time)
+        set_(self, "vertex_starts", integer_setting("vertex_starts", self.vertex_starts, 0, 1000))
         set_(self, "global_time_limit_s", number_setting("global_time_limit_s", self.global_time_limit_s,
                                                          lo=0.0, strict=True))
 
@@ -518,6 +527,9 @@ class ControllerSettings:
         is still open after the refinement (a few in a hundred on the example) takes up to the
         whole budget: ``bb_time_ms`` trades the share of steps at the global optimum (about 8
         nodes, ~1 ms each, close nearly all of them) for a shorter tail of step times.
+    vertex_starts
+        Refinements from vertices of the input box on a step whose gap stays open after the
+        refinement (0: none); see :class:`SolverSettings`.
     u_prev
         ``u(-1)``.
     prior_mode
@@ -556,6 +568,7 @@ class ControllerSettings:
     time_budget_ms: float | None = None
     branch_bound: BranchBoundMode = BranchBoundMode.DEADLINE
     bb_time_ms: float | None = None
+    vertex_starts: int = 4
     u_prev: Channels = 0.0
     prior_mode: int = 0
     tie_tol: float = 1e-9
@@ -596,7 +609,9 @@ class ControllerSettings:
         set_(self, "diagnosis", _diagnosis_setting(self.diagnosis))
         solver = SolverSettings(method=self.method, n_draws=self.n_draws, seed=self.seed,
                                 sdp_solver=self.sdp_solver, time_budget_ms=self.time_budget_ms,
-                                branch_bound=self.branch_bound, bb_time_ms=self.bb_time_ms)
+                                branch_bound=self.branch_bound, bb_time_ms=self.bb_time_ms,
+                                vertex_starts=self.vertex_starts)
+        set_(self, "vertex_starts", solver.vertex_starts)
         set_(self, "branch_bound", solver.branch_bound)
         set_(self, "bb_time_ms", solver.bb_time_ms)
         set_(self, "n_draws", solver.n_draws)
@@ -688,7 +703,8 @@ class ControllerSettings:
         """The settings the controller hands to the discrimination solver."""
         return SolverSettings(method=self.method, n_draws=self.n_draws, seed=self.seed,
                               sdp_solver=self.sdp_solver, time_budget_ms=self.time_budget_ms,
-                              branch_bound=self.branch_bound, bb_time_ms=self.bb_time_ms)
+                              branch_bound=self.branch_bound, bb_time_ms=self.bb_time_ms,
+                              vertex_starts=self.vertex_starts)
 
     @property
     def dither(self) -> DitherSettings:

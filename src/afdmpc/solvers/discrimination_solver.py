@@ -35,6 +35,8 @@ import numpy as np
 from ..errors import SettingsError, SolverUnavailableError
 from ..settings import BranchBoundMode, SDPSolver, SolveMethod, SolverSettings, check_draws, number_setting
 from .branch_bound import BranchBoundSettings, branch_and_bound
+from .multistart import VERTEX_GAP, multi_start
+from .multistart import warm_up as warm_up_multistart
 from .problem import (
     BOUND_TOL,
     FEASIBILITY_TOL,
@@ -371,6 +373,7 @@ class _Solve:
         u, objective = rand.u, rand.objective
 
         # refinement
+        refiner: Refiner | None = None
         if s.method is SolveMethod.REFINED and _relative_gap(objective, lower_bound) > _REFINE_GAP:
             refiner = Refiner(problem, max_iter=s.max_refine_iter, line_data=line_data)
             statuses: list[str] = []
@@ -387,6 +390,7 @@ class _Solve:
                 if _relative_gap(objective, lower_bound) <= _REFINE_GAP:
                     break
             self.info.update(refine_status=tuple(statuses), refine_starts=len(statuses))
+            u, objective, stopped = self._vertex_starts(refiner, u, objective, lower_bound, stopped)
         self.timings["refine"] = 1e3 * (time.perf_counter() - t1)
         if s.method is SolveMethod.REFINED:
             u, objective, lower_bound = self._close_gap(sol, u, objective, lower_bound)
@@ -399,6 +403,20 @@ class _Solve:
             status = SolveStatus.SUBOPTIMAL
         return self.finish(u, objective, lower_bound, status, rank, rand.n_draws)
 
+
+    def _vertex_starts(self, refiner: Refiner, u: np.ndarray, objective: float, lower_bound: float | None,
+                       stopped: bool) -> tuple[np.ndarray, float, bool]:
+        """Refine from box vertices when the gap is still open (:func:`~.multistart.multi_start`)."""
+        s = self.s
+        if not s.vertex_starts or stopped or _relative_gap(objective, lower_bound) <= VERTEX_GAP:
+            return u, objective, stopped
+        if self.soft is not None and time.perf_counter() > self.soft:
+            return u, objective, True
+        res = multi_start(self.problem, u, objective, n_starts=s.vertex_starts, refiner=refiner, deadline=self.soft)
+        self.info["vertex_starts"] = res.n_starts
+        if res.improved and res.u is not None:
+            u, objective = res.u, res.objective
+        return u, objective, stopped or res.stopped_by_deadline
 
     # -- branch and bound on a loose step -----------------------------------------------------
     def _bb_limit(self) -> tuple[bool, float | None]:
@@ -432,8 +450,10 @@ class _Solve:
         fallback = s.sdp_fallback
         if fallback is s.sdp_solver:
             fallback = SDPSolver.FAST if s.sdp_solver is SDPSolver.CLARABEL else SDPSolver.CLARABEL
+        # the vertex starts ran already after the refinement (when on): not again at the root
         bb_settings = BranchBoundSettings(gap=s.bb_gap, max_nodes=s.bb_max_nodes, sdp_solver=s.sdp_solver.value,
-                                          sdp_fallback=None if fallback is None else fallback.value)
+                                          sdp_fallback=None if fallback is None else fallback.value,
+                                          vertex_starts=0 if s.vertex_starts else BranchBoundSettings.vertex_starts)
         # the node draws have their own stream: the step's generator is not advanced by a search
         # whose length depends on the clock
         res = branch_and_bound(self.problem, u, deadline=limit, settings=bb_settings, root=sol,
@@ -546,6 +566,7 @@ def warm_up(sdp_solver: str = "fast") -> None:
         warm_up_step_kernels()  # the randomisation and refinement kernels
     solve_discrimination(problem, method="refined", n_draws=4, sdp_solver=sdp_solver)
     warm_up_branch_bound(sdp_solver)
+    warm_up_multistart()
     U = np.eye(3)
     randomize(problem, U, 2, 0)
     Refiner(problem).run(np.array([0.9, 0.9]))

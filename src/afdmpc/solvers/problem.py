@@ -345,6 +345,7 @@ class SolverInfo(FieldMapping):
     sdr_objective: float | None = None
     refine_status: tuple[str, ...] | None = None
     refine_starts: int | None = None
+    vertex_starts: int | None = None
     scip_status: str | None = None
     nodes: int | None = None
     bb_status: str | None = None
