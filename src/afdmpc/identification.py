@@ -147,6 +147,13 @@ class SVDFactors:
     U: NDArray[np.float64]
     s: NDArray[np.float64]
     Vt: NDArray[np.float64]
+    #: The transposed views ``U'`` and ``V`` (made once: the per-step fit uses them every sample).
+    Ut: NDArray[np.float64] = field(init=False, repr=False)
+    V: NDArray[np.float64] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "Ut", self.U.T)
+        object.__setattr__(self, "V", self.Vt.T)
 
     @property
     def rank(self) -> int:
@@ -240,10 +247,19 @@ def ball_constrained_lsq_svd(factors: SVDFactors, e: ArrayLike, radius: float) -
 
 
 def _ball_lsq(factors: SVDFactors, e: NDArray[np.float64], radius: float) -> BallLSQ:
+    return BallLSQ(*_ball_lsq_parts(factors, e, radius))
+
+
+def _ball_lsq_parts(factors: SVDFactors, e: NDArray[np.float64],
+                    radius: float) -> tuple[NDArray[np.float64], float, bool, float, NDArray[np.float64]]:
+    """:func:`_ball_lsq` as the tuple ``(x, residual, active, multiplier, residual_vector)`` (the per-step path).
+
+    ``ndarray.dot`` rather than ``@``: the same BLAS call (bit for bit) at half the overhead on these tiny arrays.
+    """
     s = factors.s
-    c = factors.U.T @ e
+    c = factors.Ut.dot(e)
     y_ls = c / s
-    norm_ls = math.sqrt(float(y_ls @ y_ls))
+    norm_ls = math.sqrt(y_ls.dot(y_ls))
     if norm_ls <= radius:
         y, active, multiplier = y_ls, False, 0.0
     elif radius == 0.0:
@@ -253,14 +269,13 @@ def _ball_lsq(factors: SVDFactors, e: NDArray[np.float64], radius: float) -> Bal
         s2 = s * s
         multiplier = _secular_root(s2, a, radius, norm_ls)
         y = a / (s2 + multiplier)
-        norm_y = math.sqrt(float(y @ y))
+        norm_y = math.sqrt(y.dot(y))
         if norm_y > 0.0:
             y = y * (radius / norm_y)  # removes the last ulp of infeasibility
         active = True
-    x = factors.Vt.T @ y
-    residual_vector = e - factors.W @ x
-    return BallLSQ(x, math.sqrt(float(residual_vector @ residual_vector)), active, multiplier,
-                   residual_vector)
+    x = factors.V.dot(y)
+    residual_vector = e - factors.W.dot(x)
+    return x, math.sqrt(residual_vector.dot(residual_vector)), active, multiplier, residual_vector
 
 
 def _secular_root(s2: NDArray[np.float64], a: NDArray[np.float64], radius: float, norm_ls: float) -> float:
@@ -347,6 +362,11 @@ def _readonly(array: NDArray[np.float64]) -> NDArray[np.float64]:
     return array
 
 
+def _freeze(array: NDArray[np.float64]) -> None:
+    """Make an array that nothing else holds read-only in place (no copy)."""
+    array.setflags(write=False)
+
+
 @dataclass(frozen=True, eq=False)
 class Identification:
     """The fit of every mode at one time ``t`` (eqs. 2-3).
@@ -397,6 +417,22 @@ class Identification:
     def model(self) -> LTIModel:
         """The selected mode's fitted model."""
         return self.models[self.mode]
+
+
+def _identification(vm: NDArray[np.float64], mode: int, x_hat: NDArray[np.float64],
+                    x_hats: tuple[NDArray[np.float64], ...], models: tuple[LTIModel, ...],
+                    thetas: tuple[NDArray[np.float64] | None, ...], theta_hat: NDArray[np.float64] | None,
+                    missing: int, x0s: tuple[NDArray[np.float64], ...],
+                    disturbances: tuple[NDArray[np.float64], ...], window: int) -> Identification:
+    """``Identification(...)`` of every field, without the frozen ``__init__``'s eleven ``object.__setattr__``.
+
+    The per-step path: the instance is the same (a frozen dataclass without ``__post_init__``; its
+    fields written once into its ``__dict__``).
+    """
+    ident = object.__new__(Identification)
+    ident.__dict__.update(vm=vm, mode=mode, x_hat=x_hat, x_hats=x_hats, models=models, thetas=thetas,
+                          theta_hat=theta_hat, missing=missing, x0s=x0s, disturbances=disturbances, window=window)
+    return ident
 
 
 # ---------------------------------------------------------------------- per-(mode, L) data
@@ -572,13 +608,18 @@ def prediction_covariance(model: LTIModel, window: int, sigma: ArrayLike = 1.0,
     return np.asarray(0.5 * (covariance + covariance.T), dtype=float)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)
 class _ModeFit:
     vm: float
     x0: NDArray[np.float64]
     d: NDArray[np.float64]
     x_hat: NDArray[np.float64] | None  # None until asked for (vicinity search)
     residual_vector: NDArray[np.float64]
+
+
+def _state_of(fit: _ModeFit) -> NDArray[np.float64]:
+    """``fit.x_hat`` where it is known to be set (the fits of :meth:`Identifier.fit`)."""
+    return cast("NDArray[np.float64]", fit.x_hat)
 
 
 def _state_estimate(model: LTIModel, L: int, x0: NDArray, u: NDArray, d: NDArray) -> NDArray:
@@ -594,19 +635,23 @@ def _fit_complete(data: _WindowData, u: NDArray, y: NDArray, rho_x: float) -> _M
     """The fit (2) of a window without gaps from precomputed data (the per-step path)."""
     if data.solver is not None:
         e = data.solver.solve(y)
+        e -= data.HiG.dot(u)
     elif data.H_fortran is None:
-        e = y / data.D_d if data.D_d != 1.0 else y.copy()
+        if data.D_d != 1.0:
+            e = y / data.D_d
+            e -= data.HiG.dot(u)
+        else:
+            e = y - data.HiG.dot(u)
     else:
         e = dtrsv(data.H_fortran, y, lower=1)
-    e -= data.HiG @ u
-    solution = _ball_lsq(data.factors, e, rho_x)
-    d = solution.residual_vector  # d = H^{-1}(y - F x0 - G u) = e - W x0
+        e -= data.HiG.dot(u)
+    x0, residual, _, _, d = _ball_lsq_parts(data.factors, e, rho_x)  # d = H^{-1}(y - F x0 - G u) = e - W x0
     x_hat = None
-    if data.A_power is not None:
-        x_hat = data.A_power @ solution.x + data.P_u @ u
+    if data.A_power is not None and data.P_u is not None:
+        x_hat = data.A_power.dot(x0) + data.P_u.dot(u)
         if data.P_d is not None:
-            x_hat += data.P_d @ d
-    return _ModeFit(solution.residual, solution.x, d, x_hat, d)
+            x_hat += data.P_d.dot(d)
+    return _ModeFit(residual, x0, d, x_hat, d)
 
 
 def _fit_with_gaps(model: LTIModel, L: int, u: NDArray, y: NDArray, observed: NDArray,
@@ -668,6 +713,9 @@ class Identifier:
             None if mode.theta is None else _readonly(np.asarray(mode.theta)) for mode in bank.modes
         )
         self._vicinity = tuple(mode.is_vicinity for mode in bank.modes)
+        self._modes = tuple(bank.modes)
+        self._N = bank.N
+        self._tie_tol = settings.tie_tol
         self._siso = all(mode.model.is_siso for mode in bank.modes)
         self._m, self._p = bank.n_inputs, bank.n_outputs
 
@@ -740,40 +788,53 @@ class Identifier:
             L = u.shape[0] // self._m
         if L == 0:
             return self.prior(current_mode)
-        finite = np.isfinite(y)
-        n_missing = int(y.shape[0] - np.count_nonzero(finite))
-        if n_missing == y.shape[0]:
-            return self._all_missing(u, current_mode, previous)
-        observed = None if n_missing == 0 else finite
+        if math.isfinite(y.dot(y)):  # a scalar test: nothing is missing (the mask only when it fails)
+            n_missing, observed = 0, None
+        else:
+            finite = np.isfinite(y)
+            n_missing = int(y.shape[0] - np.count_nonzero(finite))
+            if n_missing == y.shape[0]:
+                return self._all_missing(u, current_mode, previous)
+            observed = None if n_missing == 0 else finite
         fits: list[_ModeFit] = []
         models: list[LTIModel] = []
         thetas: list[NDArray[np.float64] | None] = []
-        for n, mode in enumerate(self.bank.modes):
+        rho_x = self._rho_x
+        theta_n: NDArray[np.float64] | None
+        for n, mode in enumerate(self._modes):
             if observed is None:
-                fit_n = _fit_complete(self._data[n][L - 1], u, y, self._rho_x)
+                fit_n = _fit_complete(self._data[n][L - 1], u, y, rho_x)
             else:
-                fit_n = _fit_with_gaps(mode.model, L, u, y, observed, self._rho_x)
-            model_n, theta_n = mode.model, self._nominal_thetas[n]
+                fit_n = _fit_with_gaps(mode.model, L, u, y, observed, rho_x)
             if self._vicinity[n]:
                 warm = _warm_start(previous, n, mode)
                 model_n, theta_n, fit_n = self._search_vicinity(mode, L, u, y, observed, fit_n, warm)
+                # the search's fit may share its arrays with the search's own tables: copies
+                fit_n = _ModeFit(fit_n.vm, _readonly(fit_n.x0), _readonly(fit_n.d), _readonly(_state_of(fit_n)),
+                                 fit_n.residual_vector)
+            else:
+                model_n, theta_n = mode.model, self._nominal_thetas[n]
+                _freeze(fit_n.x0)  # new arrays of this fit only: read-only in place, no copy
+                _freeze(fit_n.d)
+                _freeze(_state_of(fit_n))
             fits.append(fit_n)
             models.append(model_n)
             thetas.append(theta_n)
         vm = np.array([f.vm for f in fits])
+        vm.flags.writeable = False
         selected = self._select(vm, current_mode)
-        x_hats = tuple(_readonly(cast(NDArray[np.float64], f.x_hat)) for f in fits)
-        return Identification(
-            vm=_readonly(vm), mode=selected, x_hat=x_hats[selected], x_hats=x_hats, models=tuple(models),
-            thetas=tuple(thetas), theta_hat=thetas[selected], missing=n_missing,
-            x0s=tuple(_readonly(f.x0) for f in fits),
-            disturbances=tuple(_readonly(self._disturbance_shape(f.d)) for f in fits), window=L,
+        x_hats = tuple([_state_of(f) for f in fits])
+        disturbances = tuple([f.d for f in fits]) if self._siso else tuple(
+            [_readonly(self._disturbance_shape(f.d)) for f in fits])
+        return _identification(
+            vm, selected, x_hats[selected], x_hats, tuple(models), tuple(thetas), thetas[selected], n_missing,
+            tuple([f.x0 for f in fits]), disturbances, L,
         )
 
     def _select(self, vm: NDArray[np.float64], current_mode: int) -> int:
         """Eq. (3) with the tie rule of docs/conventions.rst; ``argmin`` takes the lowest index among exact ties."""
-        best = int(np.argmin(vm))
-        if vm[current_mode] - vm[best] <= self.settings.tie_tol:
+        best = int(vm.argmin())
+        if vm[current_mode] - vm[best] <= self._tie_tol:
             return current_mode
         return best
 
@@ -784,16 +845,18 @@ class Identifier:
 
     def _check_window(self, u_window: Any, y_window: Any, current_mode: Any) -> tuple[NDArray, NDArray, int]:
         u = np.asarray(u_window, dtype=float)
-        y = np.array(y_window, dtype=float)  # a copy: the per-step path may work in place
+        y = np.array(y_window, dtype=float)  # a copy: the caller's array is never written through the fit
         if u.ndim != 1:
             raise ProblemError(f"u_window: expected a 1-d array, got shape {u.shape}")
         if y.shape != u.shape:
             raise ProblemError(f"y_window: expected shape {u.shape} (as u_window), got {y.shape}")
-        if u.shape[0] > self.window:
+        if u.shape[0] > self.settings.window:
             raise ProblemError(f"u_window: the window holds {u.shape[0]} samples,"
-                               f" more than T_b = {self.window}")
-        if not np.all(np.isfinite(u)):
+                               f" more than T_b = {self.settings.window}")
+        if not math.isfinite(u.dot(u)) and not np.all(np.isfinite(u)):  # the mask only when the scalar test fails
             raise ProblemError("u_window: the applied inputs must be finite")
+        if type(current_mode) is int and 0 <= current_mode < self._N:
+            return u, y, current_mode
         return u, y, self._mode_index(current_mode, "current_mode")
 
     def _check_block_window(self, u_window: Any, y_window: Any, current_mode: Any) -> tuple[NDArray, NDArray, int]:

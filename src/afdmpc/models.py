@@ -92,6 +92,9 @@ def _readonly(array: NDArray[np.float64]) -> NDArray[np.float64]:
     return array
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def _real_array(value: Any, name: str, what: str = "a real matrix") -> NDArray[np.float64]:
     """``value`` as a float array; complex, non-numeric or out-of-range data raise a ModelError.
 
@@ -116,6 +119,8 @@ def _brief(value: Any) -> str:
 
 
 def _finite_float(value: Any, name: str) -> float:
+    if type(value) is float and math.isfinite(value):  # the per-step case: no array
+        return value
     array = _real_array(value, name, "a real number")
     if array.size != 1:
         raise ModelError(f"{name}: expected a scalar, got an array of shape {array.shape}")
@@ -332,7 +337,7 @@ class LTIModel:
     @property
     def is_siso(self) -> bool:
         """True for one input and one output (stored in the vector form of the paper)."""
-        return self.n_inputs == 1 and self.n_outputs == 1
+        return self.B.ndim == 1  # the vector form: B (n,) and C (n,) exactly when m = p = 1
 
     @property
     def matrices(self) -> StateSpaceMatrices:
@@ -529,8 +534,9 @@ class LTIModel:
             return C @ x + D @ u_vector + D_d @ d_vector, A @ x + B @ u_vector + E @ d_vector
         u = _finite_float(u, "u")
         d = _finite_float(d, "d")
-        y = float(self.C @ x + self.D * u + self.D_d * d)
-        return y, self.A @ x + self.B * u + self.E * d
+        # ndarray.dot: the BLAS call of ``@`` (bit for bit) at half the overhead on these tiny arrays
+        y = float(self.C.dot(x) + self.D * u + self.D_d * d)
+        return y, self.A.dot(x) + self.B * u + self.E * d
 
     def _signal(self, value: Any, channels: int, name: str, length: int | None) -> NDArray[np.float64]:
         """A finite signal of shape ``(L, channels)`` (a 1-d array is one channel, or one sample)."""
@@ -559,9 +565,11 @@ class LTIModel:
         return y, x
 
     def _state(self, x: ArrayLike | None, name: str) -> NDArray[np.float64]:
-        n = self.n_states
+        n = self.A.shape[0]
         if x is None:
             return np.zeros(n)
+        if type(x) is np.ndarray and x.dtype is _FLOAT64 and x.shape == (n,) and math.isfinite(x.dot(x)):
+            return x.copy()  # the per-step case: a finite float state (the scalar test; the mask when it fails)
         state = _real_array(x, name, "a real state vector").reshape(-1)
         if state.shape != (n,) or not np.all(np.isfinite(state)):
             raise ModelError(f"{name}: expected a finite state of shape ({n},), got shape {state.shape}")
