@@ -62,12 +62,15 @@ Inputs are what the controller applied: a non-finite ``u`` raises
 Vicinities
 ----------
 For a mode that is a ball ``||theta - theta_n|| <= rho_theta`` of a family, ``theta_hat``
-minimises ``V_M`` over the ball (eq. 3 restricted to ``Theta_n``) by a projected
-Levenberg-Marquardt (variable-projection) search on the residual ``d(theta)``: every step solves
-the linearised problem exactly inside the ball with :func:`ball_constrained_lsq`, and is accepted
-only when it lowers ``V_M``.  It is warm-started from the previous estimate (or the nominal
-parameter, whichever fits better), is local, and never raises on data: if the search fails, the
-best point evaluated so far is returned.  For a family that offers its matrices
+minimises ``V_M`` over the ball (eq. 3 restricted to ``Theta_n``) by a trust-region Newton
+(variable-projection) search on the residual ``d(theta)``: every step minimises the quadratic
+model ``g'delta + delta' (J'J + S) delta / 2`` exactly inside the ball (the ball is the trust
+region), with ``S`` a secant estimate of the second-order term Gauss-Newton neglects (so the
+convergence is superlinear where the residual is not small, as on the ball's edge), and is
+accepted only when it lowers ``V_M``; the search stops when the model promises a relative
+decrease of ``V_M`` below ``1e-10``.  It is warm-started from the previous estimate (and its
+``S``), or the nominal parameter, whichever fits better, is local, and never raises on data: if
+the search fails, the best point evaluated so far is returned.  For a family that offers its matrices
 (:func:`~afdmpc.models.family_point`, as :func:`~afdmpc.models.pitch_actuator_family` does) and
 has ``E = 0``, the search lifts ``F_L, G_L`` from the point's ``A, B, C`` without building a
 model, and its Jacobian is exact (the derivatives of the lifted matrices in ``theta``, carried
@@ -976,9 +979,10 @@ class Identifier:
                 best_model, best_fit = evaluated
         try:
             f_floor = 1e-14 * (1.0 + float(np.linalg.norm(y if observed is None else y[observed])))
-            best_theta, best_model, best_fit = _levenberg_marquardt(
+            best_theta, best_model, best_fit, cache.secant = _ball_search(
                 evaluate, best_theta, best_model, best_fit, centre, radius,
                 self.settings.vicinity_max_iter, f_floor, jacobian if fast else None,
+                cache.secant if accepted else None,
             )
         except (AfdmpcError, ArithmeticError, np.linalg.LinAlgError, ValueError):
             pass  # keep the best point evaluated before the failure
@@ -1029,6 +1033,8 @@ class _VicinityCache:
         self.data: dict[tuple[int, bytes], _WindowData | None] = {}
         self.derivatives: dict[tuple[int, bytes], tuple[NDArray, NDArray] | None] = {}
         self._point: Callable[[NDArray, bool], Any] | None = None
+        #: The secant term of the last search (:func:`_ball_search`), its warm start at the next sample.
+        self.secant: NDArray | None = None
         if isinstance(family, ModelFamily) and centre is not None:
             try:
                 point = family_point(family, centre)
@@ -1128,20 +1134,46 @@ def _project(theta: NDArray, centre: NDArray, radius: float) -> NDArray:
     return centre + offset * (radius / distance)
 
 
-def _levenberg_marquardt(evaluate, theta, model, fit, centre, radius, max_iter, f_floor, jacobian=None):
-    """Projected Levenberg-Marquardt on ``d(theta)`` inside ``||theta - centre|| <= radius``.
+#: The search stops when its quadratic model promises, or its last step achieved, a decrease of
+#: ``V_M^2 / 2`` below ``_SEARCH_RTOL * V_M^2`` (``V_M`` then changes by about this fraction of itself).
+_SEARCH_RTOL = 1e-10
 
-    Each step solves ``min ||r + J delta||^2 + mu ||delta||^2`` s.t. ``theta + delta`` in the ball
-    exactly (a ball-constrained least-squares problem in ``z = theta + delta - centre``); a step
-    is taken only when it lowers ``V_M``.  ``J`` is the Jacobian of the whitened residual
-    (variable projection: ``x_0`` is re-fitted at every ``theta``): ``jacobian(theta)`` when
-    given and not None, else forward differences.  Stops at ``V_M <= f_floor`` (a fit at
-    round-off), on a negligible step or decrease, or after ``max_iter`` iterations.
+
+def _ball_search(evaluate, theta, model, fit, centre, radius, max_iter, f_floor, jacobian=None, secant=None):
+    r"""Minimise ``V_M(theta) = ||r(theta)||`` over the ball ``||theta - centre|| <= radius`` (eq. 3 on ``Theta_n``).
+
+    A trust-region Newton search with the exact Jacobian and a secant second-order term.  At
+    ``theta`` with the residual ``r``, its Jacobian ``J`` (``jacobian(theta)`` when given and not
+    None, else forward differences) and the gradient ``g = J' r`` of ``V_M^2 / 2``, the step
+    minimises the model
+
+    .. math::
+
+        m(\delta) = g'\delta + \tfrac12 \delta' (J'J + S + \mu I) \delta
+        \quad \text{s.t.} \quad \|\theta + \delta - \theta_n\| \le \rho_\theta
+
+    globally (one ``p x p`` eigendecomposition per iteration, then the secular equation of the
+    ball for any ``mu``; :func:`_ball_model_step`): the ball itself is the trust region, and
+    ``mu = 0`` (the full step) unless a step failed to lower ``V_M``.  ``S`` approximates the
+    second-order term :math:`\sum_i r_i \nabla^2 r_i` that Gauss-Newton neglects, which makes
+    Gauss-Newton converge only linearly where the residual is not small (on the edge of a ball
+    that does not hold the plant, or inside it with noisy data); it is built by the symmetric
+    rank-one secant update (:func:`_secant_update`) from the exact Jacobians of successive
+    points, so the steps become Newton steps and the convergence superlinear.  ``secant`` is
+    ``S`` at the end of the previous sample's search (its warm start, as ``theta`` is
+    warm-started); ``S`` is dropped when a step with it fails.
+
+    A step is taken only when it lowers ``V_M``.  Stops at ``V_M <= f_floor`` (a fit at
+    round-off), when the model promises, or the last step achieved, a decrease of ``V_M^2 / 2``
+    below ``_SEARCH_RTOL V_M^2`` (``V_M`` would change by less than that fraction of itself: the
+    model's promise needs no evaluation to be turned down), on a negligible step, or after
+    ``max_iter`` iterations.  Returns ``(theta, model, fit, S)``.
     """
     p = theta.shape[0]
-    r = fit.residual_vector
-    f = fit.vm
-    mu = None
+    r, f = fit.residual_vector, fit.vm
+    S = secant if secant is not None and secant.shape == (p, p) else np.zeros((p, p))
+    mu = 0.0
+    previous: tuple[NDArray, NDArray, NDArray] | None = None  # theta, g, J before the last accepted step
     for _ in range(max_iter):
         if f <= f_floor:
             break
@@ -1149,35 +1181,131 @@ def _levenberg_marquardt(evaluate, theta, model, fit, centre, radius, max_iter, 
         if J is None:
             J = _difference_jacobian(evaluate, theta, r)
             if J is None:
-                return theta, model, fit
-        scale = float(np.sum(J * J))
-        if scale == 0.0:
+                break
+        g = J.T.dot(r)
+        if previous is not None:
+            S = _secant_update(S, theta - previous[0], (J - previous[2]).T.dot(r))
+        JJ = J.T.dot(J)
+        scale = float(np.trace(JJ))
+        if not scale > 0.0 or not math.isfinite(scale):
             break
-        if mu is None:
-            mu = 1e-6 * scale
+        kappa, Q = _model_eigen(JJ, S)
+        if kappa is None:
+            S = np.zeros((p, p))
+            kappa, Q = _model_eigen(JJ, S)
+            if kappa is None:
+                break
         offset = theta - centre
-        step_tol = 4.0 * _EPS * (1.0 + math.sqrt(float(theta @ theta)))
-        improved = False
+        step_tol = 4.0 * _EPS * (1.0 + math.sqrt(theta.dot(theta)))
+        half_f2 = 0.5 * f * f
+        improved = done = False
         for _attempt in range(10):
-            root_mu = math.sqrt(mu)
-            W = np.vstack([J, root_mu * np.eye(p)])
-            e = np.concatenate([J @ offset - r, root_mu * offset])
-            candidate = centre + _ball_lsq(_search_svd(W), e, radius).x
+            z, predicted = _ball_model_step(Q, kappa, mu, offset, g, radius)
+            candidate = centre + z
             step = candidate - theta
-            if math.sqrt(float(step @ step)) <= step_tol:
-                return theta, model, fit
+            if math.sqrt(step.dot(step)) <= step_tol or predicted <= _SEARCH_RTOL * 2.0 * half_f2:
+                done = True  # converged: nothing worth an evaluation is left in the model
+                break
             evaluated = evaluate(candidate)
             if evaluated is not None and evaluated[1].vm < f:
-                decrease = f - evaluated[1].vm
+                f_new = evaluated[1].vm
+                achieved = half_f2 - 0.5 * f_new * f_new
+                previous = (theta, g, J)
                 theta, (model, fit) = candidate, evaluated
-                r, f = fit.residual_vector, fit.vm
-                mu *= 0.1
-                improved = decrease > 1e-10 * (f + decrease)
+                r, f = fit.residual_vector, f_new
+                # the model was good: back to the full step; else keep some damping
+                mu = 0.0 if achieved >= 0.25 * predicted else 0.1 * mu
+                done = achieved <= _SEARCH_RTOL * f * f
+                improved = True
                 break
-            mu = max(mu * 10.0, 1e-12 * scale)
-        if not improved:
+            if np.any(S):  # a failed step: first without the secant term, then damped
+                S = np.zeros((p, p))
+                kappa, Q = _model_eigen(JJ, S)
+                if kappa is None:
+                    break
+                continue
+            mu = max(10.0 * mu, 1e-8 * scale)
+        if done or not improved:
             break
-    return theta, model, fit
+    return theta, model, fit, S
+
+
+def _model_eigen(JJ: NDArray, S: NDArray) -> tuple[NDArray | None, NDArray]:
+    """The eigenvalues and vectors of the model Hessian ``J'J + S`` (None when not finite)."""
+    H = JJ + S
+    if not np.all(np.isfinite(H)):
+        return None, H
+    kappa, Q = np.linalg.eigh(0.5 * (H + H.T))
+    return kappa, Q
+
+
+def _ball_model_step(Q: NDArray, kappa: NDArray, mu: float, offset: NDArray, g: NDArray,
+                     radius: float) -> tuple[NDArray, float]:
+    r"""The global minimiser ``z = theta + delta - c`` of the model of :func:`_ball_search` in the ball.
+
+    The model is :math:`g'\delta + \frac12 \delta' (H + \mu I)\delta`.
+
+    ``H = Q diag(kappa) Q'`` symmetric, possibly indefinite (the secant term).  In ``z`` the model is
+    :math:`\frac12 z'Kz - b'z` with ``K = H + mu I`` and ``b = K offset - g``: the unconstrained
+    minimiser ``K^{-1} b`` when ``K`` is positive definite and it lies in the ball, else
+    ``(K + lambda I)^{-1} b`` on the sphere with ``lambda > max(0, -kappa_min)`` the root of the
+    secular equation of :func:`ball_constrained_lsq` (shifted by ``-kappa_min`` for an indefinite
+    ``K``; in the "hard case", where that root does not exist, ``lambda = -kappa_min`` and the
+    step is completed to the sphere along the eigenvector of ``kappa_min``; the trust-region
+    subproblem, Moré and Sorensen).  Also returns the predicted decrease
+    :math:`-(g'\delta + \frac12 \delta' H \delta)` of the undamped model (>= 0).
+    """
+    k = kappa + mu
+    offset_q, g_q = Q.T.dot(offset), Q.T.dot(g)
+    beta = k * offset_q - g_q  # Q' b
+    k_min = float(k[0])
+    scale = max(float(abs(k[-1])), 1e-300)
+    if k_min > 1e-12 * scale:
+        y = beta / k
+        norm = math.sqrt(y.dot(y))
+        shift = 0.0
+    else:  # indefinite or singular: the solution lies on the sphere, lambda > -k_min
+        shift = 1e-12 * scale - k_min
+        y = beta / (k + shift)
+        norm = math.sqrt(y.dot(y))
+        if norm <= radius:  # the hard case: lambda = -k_min (to round-off), then along the eigenvector
+            if radius > 0.0:
+                y = y.copy()
+                y[0] += math.copysign(math.sqrt(max(radius * radius - (norm * norm - y[0] * y[0]), 0.0)) - abs(y[0]),
+                                      y[0] if y[0] != 0.0 else 1.0)
+            norm = radius + 1.0  # handled: skip the secular equation below
+            shift = math.nan
+    if norm > radius and not math.isnan(shift):
+        if radius == 0.0:
+            y = np.zeros_like(y)
+        else:
+            k_shifted = k + shift
+            lam = _secular_root(k_shifted, beta, radius, norm)
+            y = beta / (k_shifted + lam)
+            norm_y = math.sqrt(y.dot(y))
+            if norm_y > 0.0:
+                y = y * (radius / norm_y)
+    z = Q.dot(y)
+    delta_q = y - offset_q  # Q' delta
+    predicted = -(g_q.dot(delta_q) + 0.5 * (kappa * delta_q).dot(delta_q))
+    return z, float(predicted)
+
+
+def _secant_update(S: NDArray, s: NDArray, y_sharp: NDArray) -> NDArray:
+    r"""The symmetric rank-one secant update of ``S ~ sum_i r_i Hess r_i`` (structured as in NL2SOL).
+
+    ``s`` the step and ``y_sharp = (J_+ - J)' r_+`` (the change of the gradient ``J'r`` that
+    ``J'J`` does not explain): ``S_+ = S + d d' / (d's)``, ``d = y_sharp - S s``, so that
+    ``S_+ s = y_sharp``.  Symmetric rank one rather than BFGS-like: on the edge of the ball the
+    Hessian of ``V_M^2 / 2`` along the sphere may be indefinite (the ball's multiplier makes up
+    for it).  Skipped when ``d's`` is negligible.
+    """
+    d = y_sharp - S.dot(s)
+    ds = float(d.dot(s))
+    if not abs(ds) > 1e-8 * math.sqrt(float(d.dot(d)) * float(s.dot(s))) or not math.isfinite(ds):
+        return S
+    updated = S + np.outer(d, d) / ds
+    return updated if np.all(np.isfinite(updated)) else S
 
 
 def _difference_jacobian(evaluate, theta: NDArray, r: NDArray) -> NDArray | None:

@@ -1346,7 +1346,7 @@ class FamilyPoint:
     without building and validating an :class:`LTIModel` (the
     vicinity search of :class:`~afdmpc.identification.Identifier` evaluates many points per
     sample), and with ``derivatives=True`` their derivatives in ``theta`` (the Jacobian of its
-    Levenberg-Marquardt steps).  ``d*[j]`` is the derivative in ``theta[j]``.
+    trust-region Newton steps).  ``d*[j]`` is the derivative in ``theta[j]``.
 
     Attributes
     ----------
@@ -1419,7 +1419,9 @@ def _pitch_point(zeta: float, omega: float, Ts: float, derivatives: bool) -> Fam
 
     Without derivatives the values are those of ``pitch_actuator(zeta, omega, Ts)`` bit for bit
     (the same ``expm`` of the augmented matrix :math:`X = [[A_c, B_c], [0, 0]] T_s` as
-    :func:`zoh`).  With derivatives, values and derivatives come from one ``expm`` of the
+    :func:`zoh`).  With derivatives, values and derivatives come from their closed form
+    (:func:`_pitch_closed_form`, equal to the ``expm`` up to rounding) where it is in range, else
+    from one ``expm`` of the
     block-triangular matrix ``[[X, E_1, E_2], [0, X, 0], [0, 0, X]]``, whose upper blocks are
     ``expm(X)`` (equal to the former up to rounding) and the Fréchet derivatives
     :math:`L(X, E_j)`, :math:`E_j = \partial X / \partial \theta_j` (Higham, *Functions of
@@ -1451,6 +1453,17 @@ def _pitch_point(zeta: float, omega: float, Ts: float, derivatives: bool) -> Fam
                              f" {max(omega2, abs(damping), 1.0) * Ts:.3g}): the model is too fast or too unstable"
                              " for the sampling time", field="A")
         return FamilyPoint(theta, exponential[:2, :2].copy(), exponential[:2, 2].copy(), C, 0.0, E, 1.0)
+    closed = _pitch_closed_form(zeta, omega, Ts)
+    if closed is not None:
+        return closed
+    return _pitch_point_expm(zeta, omega, Ts, X, norm_X)
+
+
+def _pitch_point_expm(zeta: float, omega: float, Ts: float, X: NDArray[np.float64], norm_X: float) -> FamilyPoint:
+    """The values and derivatives of :func:`_pitch_point` from one block ``expm`` (beyond the closed form's range)."""
+    omega2, damping = omega * omega, 2.0 * zeta * omega
+    theta = np.array([zeta, omega])
+    C, E = np.array([1.0, 0.0]), np.zeros(2)
     # E_zeta = dX/dzeta has the entry (1, 1) = -2 omega Ts; E_omega = dX/domega the entries
     # (1, 0) = -2 omega Ts, (1, 1) = -2 zeta Ts, (1, 2) = 2 omega Ts.
     scales = [norm_X / max(norm_E, 1e-300) for norm_E in  # over the 1-norms of E_zeta, E_omega
@@ -1467,6 +1480,86 @@ def _pitch_point(zeta: float, omega: float, Ts: float, derivatives: bool) -> Fam
     zeros = np.zeros((2, 2))
     return FamilyPoint(theta, big[:2, :2].copy(), big[:2, 2].copy(), C, 0.0, E, 1.0, dA=frechet[:, :2, :2].copy(),
                        dB=frechet[:, :2, 2].copy(), dC=zeros.copy(), dD=np.zeros(2), dE=zeros.copy(), dD_d=np.zeros(2))
+
+
+#: Beyond these ``|sigma|`` and ``|z|`` (see :func:`_pitch_closed_form`) the block ``expm`` is used instead.
+_PITCH_CLOSED_SIGMA, _PITCH_CLOSED_Z = 20.0, 400.0
+#: Taylor coefficients ``k / (2k + 1)!`` of ``T(z) = dS/dz`` (used for ``|z| < 0.1``; the tail is below 1e-22).
+_T_SERIES = tuple(k / math.factorial(2 * k + 1) for k in range(9, 0, -1))
+
+
+def _pitch_closed_form(zeta: float, omega: float, Ts: float) -> FamilyPoint | None:
+    r"""The ZOH matrices of the pitch actuator and their derivatives in ``(zeta, omega)`` in closed form.
+
+    With :math:`M = A_c T_s`, :math:`\sigma = \operatorname{tr} M / 2 = -\zeta \omega T_s` and
+    :math:`N = M - \sigma I`, :math:`N^2 = z I` with :math:`z = \sigma^2 - \det M = (\zeta^2 - 1)
+    \omega^2 T_s^2`, so
+
+    .. math::
+
+        A = e^{M} = e^{\sigma} \bigl(C(z) I + S(z) N\bigr), \qquad
+        C(z) = \cosh\sqrt z, \quad S(z) = \frac{\sinh\sqrt z}{\sqrt z}
+
+    (entire in ``z``: cosines and sines for an underdamped ``z < 0``), and since
+    :math:`A_c^{-1} B_c = [-1, 0]'`, :math:`B = \int_0^{T_s} e^{A_c s} ds\, B_c = (A - I) A_c^{-1} B_c
+    = [1 - A_{00}, -A_{10}]'`.  The derivatives follow from :math:`C' = S / 2` and
+    :math:`S' = T(z) = (C - S) / (2 z)` (its Taylor series near 0).  The same matrices as the block
+    ``expm`` up to rounding, at a fraction of its cost.  None where ``e^sigma`` or ``C(z)`` could
+    leave a comfortable range (``|sigma| > 20`` or ``|z| > 400``): the caller uses the ``expm``.
+    """
+    a = omega * Ts
+    sigma = -zeta * a
+    z = (zeta * zeta - 1.0) * a * a
+    if not (abs(sigma) <= _PITCH_CLOSED_SIGMA and abs(z) <= _PITCH_CLOSED_Z):
+        return None
+    if z < 0.0:
+        w = math.sqrt(-z)
+        half = math.sin(0.5 * w)
+        c_minus_1 = -2.0 * half * half
+        S = math.sin(w) / w if w > 1e-8 else 1.0 + z / 6.0
+    else:
+        w = math.sqrt(z)
+        half = math.sinh(0.5 * w)
+        c_minus_1 = 2.0 * half * half
+        S = math.sinh(w) / w if w > 1e-8 else 1.0 + z / 6.0
+    C = 1.0 + c_minus_1
+    if abs(z) < 0.1:
+        T = 0.0
+        for coefficient in _T_SERIES:
+            T = T * z + coefficient
+    else:
+        T = (C - S) / (2.0 * z)
+    growth = math.exp(sigma)
+    em1 = math.expm1(sigma)
+    # A = e^sigma (C I + S N), N = [[-sigma, Ts], [-omega^2 Ts, sigma]]
+    n10 = -omega * a
+    A00 = growth * (C - S * sigma)
+    A01 = growth * S * Ts
+    A10 = growth * S * n10
+    A11 = growth * (C + S * sigma)
+    # 1 - A00: near A00 = 1 (small sigma and z) as -(e^sigma C - 1) + e^sigma S sigma, without the
+    # cancellation of 1 - A00; elsewhere 1 - A00 itself (the former would cancel in em1 * c_minus_1)
+    B0 = -(em1 + c_minus_1 + em1 * c_minus_1) + growth * S * sigma if abs(A00 - 1.0) < 0.5 else 1.0 - A00
+    A = np.array([[A00, A01], [A10, A11]])
+    B = np.array([B0, -A10])
+    # d sigma, d z and dN in (zeta, omega)
+    dsigma = (-a, -zeta * Ts)
+    dz = (2.0 * zeta * a * a, 2.0 * (zeta * zeta - 1.0) * a * Ts)
+    dN = ((a, 0.0, 0.0, -a), (zeta * Ts, 0.0, -2.0 * a, -zeta * Ts))  # entries 00, 01, 10, 11
+    dA = np.empty((2, 2, 2))
+    for j in range(2):
+        dC, dS = 0.5 * S * dz[j], T * dz[j]
+        n00, n01, n10_, n11 = dN[j]
+        dA[j, 0, 0] = dsigma[j] * A00 + growth * (dC - dS * sigma + S * n00)
+        dA[j, 0, 1] = dsigma[j] * A01 + growth * (dS * Ts + S * n01)
+        dA[j, 1, 0] = dsigma[j] * A10 + growth * (dS * n10 + S * n10_)
+        dA[j, 1, 1] = dsigma[j] * A11 + growth * (dC + dS * sigma + S * n11)
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(dA))):
+        return None
+    dB = np.stack([-dA[:, 0, 0], -dA[:, 1, 0]], axis=1)
+    zeros = np.zeros((2, 2))
+    return FamilyPoint(np.array([zeta, omega]), A, B, np.array([1.0, 0.0]), 0.0, np.zeros(2), 1.0, dA=dA, dB=dB,
+                       dC=zeros, dD=np.zeros(2), dE=zeros.copy(), dD_d=np.zeros(2))
 
 
 #: The nonzero entries of the pitch actuator's block matrix ``[[X, E_zeta, E_omega], [0, X, 0], [0, 0, X]]``:
