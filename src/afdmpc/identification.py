@@ -1231,8 +1231,22 @@ def _ball_search(evaluate, theta, model, fit, centre, radius, max_iter, f_floor,
 
 
 def _model_eigen(JJ: NDArray, S: NDArray) -> tuple[NDArray | None, NDArray]:
-    """The eigenvalues and vectors of the model Hessian ``J'J + S`` (None when not finite)."""
+    """The eigenvalues (ascending) and vectors of the model Hessian ``J'J + S`` (None when not finite).
+
+    Two parameters in closed form (a Jacobi rotation), more by ``numpy.linalg.eigh``.
+    """
     H = JJ + S
+    if H.shape == (2, 2):
+        a, b, c = float(H[0, 0]), 0.5 * float(H[0, 1] + H[1, 0]), float(H[1, 1])
+        if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+            return None, H
+        mean, radius = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+        large = mean + radius if mean >= 0.0 else mean - radius  # the eigenvalue of largest magnitude
+        other = (a * c - b * b) / large if large != 0.0 else 0.0  # the other, without cancellation
+        low, high = (other, large) if mean >= 0.0 else (large, other)  # high = mean + radius
+        phi = 0.5 * math.atan2(2.0 * b, a - c)  # (cos, sin) is the eigenvector of mean + radius
+        cos, sin = math.cos(phi), math.sin(phi)
+        return np.array([low, high]), np.array([[-sin, cos], [cos, sin]])
     if not np.all(np.isfinite(H)):
         return None, H
     kappa, Q = np.linalg.eigh(0.5 * (H + H.T))
@@ -1280,7 +1294,7 @@ def _ball_model_step(Q: NDArray, kappa: NDArray, mu: float, offset: NDArray, g: 
             y = np.zeros_like(y)
         else:
             k_shifted = k + shift
-            lam = _secular_root(k_shifted, beta, radius, norm)
+            lam = _secular_root_small(k_shifted.tolist(), beta.tolist(), radius, norm)
             y = beta / (k_shifted + lam)
             norm_y = math.sqrt(y.dot(y))
             if norm_y > 0.0:
@@ -1289,6 +1303,35 @@ def _ball_model_step(Q: NDArray, kappa: NDArray, mu: float, offset: NDArray, g: 
     delta_q = y - offset_q  # Q' delta
     predicted = -(g_q.dot(delta_q) + 0.5 * (kappa * delta_q).dot(delta_q))
     return z, float(predicted)
+
+
+def _secular_root_small(s2: list[float], a: list[float], radius: float, norm_ls: float) -> float:
+    """:func:`_secular_root` on Python floats (the few parameters of a vicinity: no array per iteration)."""
+    inverse_radius = 1.0 / radius
+    lower = 0.0
+    upper = math.sqrt(math.fsum(v * v for v in a)) * inverse_radius
+    lam = 0.0
+    f = 1.0 / norm_ls - inverse_radius
+    y = [ai / si for ai, si in zip(a, s2, strict=True)]
+    for _ in range(200):
+        phi = math.fsum(v * v for v in y)
+        derivative = math.fsum(v * v / (si + lam) for v, si in zip(y, s2, strict=True)) / (phi * math.sqrt(phi))
+        if f < 0.0:
+            lower = max(lower, lam)
+        else:
+            upper = min(upper, lam)
+        step = -f / derivative if derivative > 0.0 else math.inf
+        candidate = lam + step
+        if not (lower <= candidate <= upper) or not math.isfinite(candidate):
+            candidate = 0.5 * (lower + upper)
+        if f == 0.0 or abs(step) <= 4.0 * _EPS * lam or upper - lower <= 4.0 * _EPS * upper:
+            if lower <= candidate <= upper:
+                lam = candidate
+            break
+        lam = candidate
+        y = [ai / (si + lam) for ai, si in zip(a, s2, strict=True)]
+        f = 1.0 / math.sqrt(math.fsum(v * v for v in y)) - inverse_radius
+    return lam
 
 
 def _secant_update(S: NDArray, s: NDArray, y_sharp: NDArray) -> NDArray:
