@@ -130,3 +130,60 @@ def test_model_step_is_the_global_minimiser_of_the_model_in_the_ball():
         assert predicted == pytest.approx(-(g @ delta + 0.5 * delta @ H @ delta), rel=1e-9, abs=1e-12)
         if mu == 0.0:
             assert predicted >= -1e-12
+
+
+def _decimal_zoh(zeta, omega, Ts):
+    """``expm([[A_c, B_c], [0, 0]] Ts)`` of the pitch actuator in 50-digit decimal arithmetic (Taylor, squaring)."""
+    from decimal import Decimal, localcontext
+
+    with localcontext() as context:
+        context.prec = 50
+        z, w, T = (Decimal(repr(float(v))) if not isinstance(v, Decimal) else v for v in (zeta, omega, Ts))
+        X = [[Decimal(0), T, Decimal(0)], [-w * w * T, -2 * z * w * T, w * w * T], [Decimal(0)] * 3]
+        norm, squarings = Decimal(max(sum(abs(X[i][j]) for i in range(3)) for j in range(3))), 0
+        while norm > Decimal("0.01"):
+            norm, squarings = norm / 2, squarings + 1
+        X = [[v / 2**squarings for v in row] for row in X]
+
+        def product(P, R):
+            return [[sum(P[i][k] * R[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+
+        E = [[Decimal(int(i == j)) for j in range(3)] for i in range(3)]
+        term = [row[:] for row in E]
+        for k in range(1, 30):
+            term = [[v / k for v in row] for row in product(term, X)]
+            E = [[E[i][j] + term[i][j] for j in range(3)] for i in range(3)]
+        for _ in range(squarings):
+            E = product(E, E)
+        return E
+
+
+def test_pitch_closed_form_against_a_high_precision_reference():
+    """The closed-form ZOH matrices and derivatives of the pitch family's fast path, to round-off."""
+    from decimal import Decimal
+
+    from afdmpc.models import _pitch_closed_form
+
+    rng = np.random.default_rng(5)
+    for trial in range(12):
+        zeta, omega = rng.uniform(-0.5, 2.5), 10 ** rng.uniform(-0.5, 1.7)
+        if trial < 4:
+            zeta = 1.0 + rng.uniform(-1e-6, 1e-6)  # near critical damping (the series of S')
+        point = _pitch_closed_form(zeta, omega, TS)
+        assert point is not None and point.dA is not None and point.dB is not None
+        E = _decimal_zoh(zeta, omega, TS)
+        exact = np.array([[float(E[i][j]) for j in range(3)] for i in range(2)])
+        np.testing.assert_allclose(point.A, exact[:, :2], rtol=2e-14, atol=2e-15)
+        np.testing.assert_allclose(point.B, exact[:, 2], rtol=2e-13, atol=1e-17)
+        h = Decimal("1e-20")
+        for j in range(2):
+            plus = [Decimal(repr(zeta)), Decimal(repr(omega))]
+            minus = list(plus)
+            plus[j] += h
+            minus[j] -= h
+            Ep = _decimal_zoh(plus[0], plus[1], Decimal(repr(TS)))
+            Em = _decimal_zoh(minus[0], minus[1], Decimal(repr(TS)))
+            derivative = np.array([[float((Ep[i][c] - Em[i][c]) / (2 * h)) for c in range(3)] for i in range(2)])
+            scale = np.abs(derivative).max()
+            np.testing.assert_allclose(point.dA[j], derivative[:, :2], rtol=0, atol=1e-12 * scale)
+            np.testing.assert_allclose(point.dB[j], derivative[:, 2], rtol=0, atol=1e-12 * scale)

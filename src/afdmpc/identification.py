@@ -994,7 +994,12 @@ class Identifier:
             if best_model is None:
                 best_theta, best_model, best_fit = centre, mode.model, nominal_fit
         if best_fit.x_hat is None:
-            best_fit = replace(best_fit, x_hat=_state_estimate(best_model, L, best_fit.x0, u, best_fit.d))
+            best_key = np.ascontiguousarray(best_theta, dtype=float).tobytes()
+            A_power, P_u, P_d = cache.propagators(best_key, L, best_model)  # kept by theta, as the models
+            x_hat = A_power.dot(best_fit.x0) + P_u.dot(u)
+            if P_d is not None:
+                x_hat += P_d.dot(best_fit.d)
+            best_fit = replace(best_fit, x_hat=x_hat)
         return best_model, _readonly(best_theta), best_fit
 
 
@@ -1032,6 +1037,7 @@ class _VicinityCache:
         self.models: dict[bytes, LTIModel | None] = {}
         self.data: dict[tuple[int, bytes], _WindowData | None] = {}
         self.derivatives: dict[tuple[int, bytes], tuple[NDArray, NDArray] | None] = {}
+        self.state_maps: dict[tuple[int, bytes], tuple[LTIModel, tuple[NDArray, NDArray, NDArray | None]]] = {}
         self._point: Callable[[NDArray, bool], Any] | None = None
         #: The secant term of the last search (:func:`_ball_search`), its warm start at the next sample.
         self.secant: NDArray | None = None
@@ -1085,6 +1091,15 @@ class _VicinityCache:
         while len(table) >= _VICINITY_CACHE_SIZE:
             del table[next(iter(table))]
         table[key] = value
+
+    def propagators(self, key: bytes, L: int, model: LTIModel) -> tuple[NDArray, NDArray, NDArray | None]:
+        """:func:`_propagators` of the model at ``theta`` (the state estimate where a search ended)."""
+        data_key = (L, key)
+        cached = self.state_maps.get(data_key)
+        if cached is None or cached[0] is not model:
+            cached = (model, _propagators(model, L))
+            self._store(self.state_maps, data_key, cached)
+        return cached[1]
 
     def model(self, key: bytes, theta: NDArray) -> LTIModel | None:
         if key in self.models:
@@ -1309,13 +1324,14 @@ def _secular_root_small(s2: list[float], a: list[float], radius: float, norm_ls:
     """:func:`_secular_root` on Python floats (the few parameters of a vicinity: no array per iteration)."""
     inverse_radius = 1.0 / radius
     lower = 0.0
-    upper = math.sqrt(math.fsum(v * v for v in a)) * inverse_radius
+    upper = math.sqrt(sum([v * v for v in a])) * inverse_radius
     lam = 0.0
     f = 1.0 / norm_ls - inverse_radius
-    y = [ai / si for ai, si in zip(a, s2, strict=True)]
+    pairs = list(zip(a, s2, strict=True))
+    y = [ai / si for ai, si in pairs]
     for _ in range(200):
-        phi = math.fsum(v * v for v in y)
-        derivative = math.fsum(v * v / (si + lam) for v, si in zip(y, s2, strict=True)) / (phi * math.sqrt(phi))
+        phi = sum([v * v for v in y])
+        derivative = sum([v * v / (si + lam) for v, (_, si) in zip(y, pairs, strict=True)]) / (phi * math.sqrt(phi))
         if f < 0.0:
             lower = max(lower, lam)
         else:
@@ -1329,8 +1345,8 @@ def _secular_root_small(s2: list[float], a: list[float], radius: float, norm_ls:
                 lam = candidate
             break
         lam = candidate
-        y = [ai / (si + lam) for ai, si in zip(a, s2, strict=True)]
-        f = 1.0 / math.sqrt(math.fsum(v * v for v in y)) - inverse_radius
+        y = [ai / (si + lam) for ai, si in pairs]
+        f = 1.0 / math.sqrt(sum([v * v for v in y])) - inverse_radius
     return lam
 
 

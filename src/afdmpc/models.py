@@ -1438,6 +1438,10 @@ def _pitch_point(zeta: float, omega: float, Ts: float, derivatives: bool) -> Fam
     omega2, damping = omega * omega, 2.0 * zeta * omega
     if not (math.isfinite(omega2) and math.isfinite(damping)):
         raise ModelError(f"too large: omega^2 = {omega2} and 2 zeta omega = {damping} must be finite", field="omega")
+    if derivatives:
+        closed = _pitch_closed_form(zeta, omega, Ts)
+        if closed is not None:
+            return closed
     X = np.zeros((3, 3))
     X[0, 1] = Ts
     X[1, 0] = -omega2 * Ts
@@ -1453,9 +1457,6 @@ def _pitch_point(zeta: float, omega: float, Ts: float, derivatives: bool) -> Fam
                              f" {max(omega2, abs(damping), 1.0) * Ts:.3g}): the model is too fast or too unstable"
                              " for the sampling time", field="A")
         return FamilyPoint(theta, exponential[:2, :2].copy(), exponential[:2, 2].copy(), C, 0.0, E, 1.0)
-    closed = _pitch_closed_form(zeta, omega, Ts)
-    if closed is not None:
-        return closed
     return _pitch_point_expm(zeta, omega, Ts, X, norm_X)
 
 
@@ -1540,25 +1541,25 @@ def _pitch_closed_form(zeta: float, omega: float, Ts: float) -> FamilyPoint | No
     # 1 - A00: near A00 = 1 (small sigma and z) as -(e^sigma C - 1) + e^sigma S sigma, without the
     # cancellation of 1 - A00; elsewhere 1 - A00 itself (the former would cancel in em1 * c_minus_1)
     B0 = -(em1 + c_minus_1 + em1 * c_minus_1) + growth * S * sigma if abs(A00 - 1.0) < 0.5 else 1.0 - A00
-    A = np.array([[A00, A01], [A10, A11]])
-    B = np.array([B0, -A10])
     # d sigma, d z and dN in (zeta, omega)
     dsigma = (-a, -zeta * Ts)
     dz = (2.0 * zeta * a * a, 2.0 * (zeta * zeta - 1.0) * a * Ts)
     dN = ((a, 0.0, 0.0, -a), (zeta * Ts, 0.0, -2.0 * a, -zeta * Ts))  # entries 00, 01, 10, 11
-    dA = np.empty((2, 2, 2))
+    dA = []
     for j in range(2):
         dC, dS = 0.5 * S * dz[j], T * dz[j]
         n00, n01, n10_, n11 = dN[j]
-        dA[j, 0, 0] = dsigma[j] * A00 + growth * (dC - dS * sigma + S * n00)
-        dA[j, 0, 1] = dsigma[j] * A01 + growth * (dS * Ts + S * n01)
-        dA[j, 1, 0] = dsigma[j] * A10 + growth * (dS * n10 + S * n10_)
-        dA[j, 1, 1] = dsigma[j] * A11 + growth * (dC + dS * sigma + S * n11)
-    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(dA))):
+        dA.append([[dsigma[j] * A00 + growth * (dC - dS * sigma + S * n00),
+                    dsigma[j] * A01 + growth * (dS * Ts + S * n01)],
+                   [dsigma[j] * A10 + growth * (dS * n10 + S * n10_),
+                    dsigma[j] * A11 + growth * (dC + dS * sigma + S * n11)]])
+    total = A00 + A01 + A10 + A11 + B0 + sum(v for block in dA for row in block for v in row)
+    if not math.isfinite(total):  # a non-finite entry (or an overflow of their sum: the expm decides)
         return None
-    dB = np.stack([-dA[:, 0, 0], -dA[:, 1, 0]], axis=1)
+    dA_array = np.array(dA)
     zeros = np.zeros((2, 2))
-    return FamilyPoint(np.array([zeta, omega]), A, B, np.array([1.0, 0.0]), 0.0, np.zeros(2), 1.0, dA=dA, dB=dB,
+    return FamilyPoint(np.array([zeta, omega]), np.array([[A00, A01], [A10, A11]]), np.array([B0, -A10]),
+                       np.array([1.0, 0.0]), 0.0, np.zeros(2), 1.0, dA=dA_array, dB=-dA_array[:, :, 0],
                        dC=zeros, dD=np.zeros(2), dE=zeros.copy(), dD_d=np.zeros(2))
 
 
