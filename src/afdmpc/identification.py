@@ -328,7 +328,9 @@ class IdentificationSettings:
         The tie rule of docs/conventions.rst: the current mode stays when the best ``V_M`` is within
         ``tie_tol`` of its own.
     vicinity_max_iter
-        Iterations of the vicinity search per fit (each costs ``n_parameters + 2`` fits).
+        Iterations of the vicinity search per fit: Jacobians, each with one fit per step tried (a
+        family with a fast path differentiates exactly; else ``n_parameters`` more fits for the
+        forward differences).
     """
 
     window: int
