@@ -1418,9 +1418,9 @@ def _search_svd(W: NDArray[np.float64]) -> SVDFactors:
             return _svd_factors(W)
         lwork = _GESDD_WORK.setdefault((m, n), max(int(work.real), 1))
     U, s, Vt, info = _GESDD(W, compute_uv=1, lwork=lwork, full_matrices=0)
-    if info != 0 or not np.all(np.isfinite(s)):
+    if info != 0 or not math.isfinite(s.sum()):  # (a sum that overflows takes the same path, to the same result)
         return _svd_factors(W)  # with its fallback to gesvd
-    rank = int(np.sum(s > max(m, n) * _EPS * s[0])) if s[0] > 0.0 else 0
+    rank = int(np.count_nonzero(s > max(m, n) * _EPS * s[0])) if s[0] > 0.0 else 0
     return SVDFactors(W, np.ascontiguousarray(U[:, :rank]), s[:rank].copy(), np.ascontiguousarray(Vt[:rank]))
 
 
@@ -1456,7 +1456,7 @@ def _point_lifting(point: Any, L: int, derivatives: bool) -> tuple[NDArray, NDAr
     R = np.empty((L, q * n))
     R[0] = R0
     for k in range(1, L):
-        R[k] = R[k - 1] @ A_hat
+        np.dot(R[k - 1], A_hat, out=R[k])
     g = np.zeros((q, L + 1))  # the appended zero fills the Toeplitz matrix above its diagonal
     g[:, 0] = g0
     g[:, 1:L] = (R[:-1] @ M).T
@@ -1478,9 +1478,9 @@ def _point_window_data(point: Any, L: int) -> tuple[_WindowData, tuple[NDArray, 
     """
     D_d = _static_disturbance(point)
     derivatives = point.dA is not None and not (np.any(point.dE) or np.any(point.dD_d))
-    F, G = _point_lifting(point, L, derivatives)
-    data = _WindowData(None, D_d, G[0] / D_d, _search_svd(F[0] / D_d), None, None, None)
-    return data, ((F[1:] / D_d, G[1:] / D_d) if derivatives else None)
+    F, G = _whitened_lifting(point, L, derivatives, D_d)
+    data = _WindowData(None, D_d, G[0], _search_svd(F[0]), None, None, None)
+    return data, ((F[1:], G[1:]) if derivatives else None)
 
 
 def _point_derivatives(point: Any, L: int) -> tuple[NDArray, NDArray] | None:
@@ -1492,8 +1492,16 @@ def _point_derivatives(point: Any, L: int) -> tuple[NDArray, NDArray] | None:
     D_d = _static_disturbance(point)
     if point.dA is None or np.any(point.dE) or np.any(point.dD_d):
         return None
-    F, G = _point_lifting(point, L, True)
-    return F[1:] / D_d, G[1:] / D_d
+    F, G = _whitened_lifting(point, L, True, D_d)
+    return F[1:], G[1:]
+
+
+def _whitened_lifting(point: Any, L: int, derivatives: bool, D_d: float) -> tuple[NDArray, NDArray]:
+    """:func:`_point_lifting` divided by ``D_d`` (``H_L = D_d I``), C-contiguous: the same arrays on every path."""
+    F, G = _point_lifting(point, L, derivatives)
+    if D_d != 1.0:
+        F, G = F / D_d, G / D_d
+    return np.ascontiguousarray(F), np.ascontiguousarray(G)
 
 
 def _fit_point(data: _WindowData, u: NDArray, y: NDArray, observed: NDArray | None,
@@ -1551,4 +1559,4 @@ def _residual_jacobian(factors: SVDFactors, solution: BallLSQ, dW: NDArray, dHiG
         Mx = Vt.T @ (inverse * (Vt @ x))
         dx -= np.outer(Mx, (x @ dx) / float(x @ Mx))
     J = v.T - W @ dx
-    return J if np.all(np.isfinite(J)) else None
+    return J if math.isfinite(J.sum()) or np.all(np.isfinite(J)) else None
