@@ -62,12 +62,15 @@ Inputs are what the controller applied: a non-finite ``u`` raises
 Vicinities
 ----------
 For a mode that is a ball ``||theta - theta_n|| <= rho_theta`` of a family, ``theta_hat``
-minimises ``V_M`` over the ball (eq. 3 restricted to ``Theta_n``) by a projected
-Levenberg-Marquardt (variable-projection) search on the residual ``d(theta)``: every step solves
-the linearised problem exactly inside the ball with :func:`ball_constrained_lsq`, and is accepted
-only when it lowers ``V_M``.  It is warm-started from the previous estimate (or the nominal
-parameter, whichever fits better), is local, and never raises on data: if the search fails, the
-best point evaluated so far is returned.  For a family that offers its matrices
+minimises ``V_M`` over the ball (eq. 3 restricted to ``Theta_n``) by a trust-region Newton
+(variable-projection) search on the residual ``d(theta)``: every step minimises the quadratic
+model ``g'delta + delta' (J'J + S) delta / 2`` exactly inside the ball (the ball is the trust
+region), with ``S`` a secant estimate of the second-order term Gauss-Newton neglects (so the
+convergence is superlinear where the residual is not small, as on the ball's edge), and is
+accepted only when it lowers ``V_M``; the search stops when the model promises a relative
+decrease of ``V_M`` below ``1e-10``.  It is warm-started from the previous estimate (and its
+``S``), or the nominal parameter, whichever fits better, is local, and never raises on data: if
+the search fails, the best point evaluated so far is returned.  For a family that offers its matrices
 (:func:`~afdmpc.models.family_point`, as :func:`~afdmpc.models.pitch_actuator_family` does) and
 has ``E = 0``, the search lifts ``F_L, G_L`` from the point's ``A, B, C`` without building a
 model, and its Jacobian is exact (the derivatives of the lifted matrices in ``theta``, carried
@@ -147,6 +150,13 @@ class SVDFactors:
     U: NDArray[np.float64]
     s: NDArray[np.float64]
     Vt: NDArray[np.float64]
+    #: The transposed views ``U'`` and ``V`` (made once: the per-step fit uses them every sample).
+    Ut: NDArray[np.float64] = field(init=False, repr=False)
+    V: NDArray[np.float64] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "Ut", self.U.T)
+        object.__setattr__(self, "V", self.Vt.T)
 
     @property
     def rank(self) -> int:
@@ -240,10 +250,19 @@ def ball_constrained_lsq_svd(factors: SVDFactors, e: ArrayLike, radius: float) -
 
 
 def _ball_lsq(factors: SVDFactors, e: NDArray[np.float64], radius: float) -> BallLSQ:
+    return BallLSQ(*_ball_lsq_parts(factors, e, radius))
+
+
+def _ball_lsq_parts(factors: SVDFactors, e: NDArray[np.float64],
+                    radius: float) -> tuple[NDArray[np.float64], float, bool, float, NDArray[np.float64]]:
+    """:func:`_ball_lsq` as the tuple ``(x, residual, active, multiplier, residual_vector)`` (the per-step path).
+
+    ``ndarray.dot`` rather than ``@``: the same BLAS call (bit for bit) at half the overhead on these tiny arrays.
+    """
     s = factors.s
-    c = factors.U.T @ e
+    c = factors.Ut.dot(e)
     y_ls = c / s
-    norm_ls = math.sqrt(float(y_ls @ y_ls))
+    norm_ls = math.sqrt(y_ls.dot(y_ls))
     if norm_ls <= radius:
         y, active, multiplier = y_ls, False, 0.0
     elif radius == 0.0:
@@ -253,14 +272,13 @@ def _ball_lsq(factors: SVDFactors, e: NDArray[np.float64], radius: float) -> Bal
         s2 = s * s
         multiplier = _secular_root(s2, a, radius, norm_ls)
         y = a / (s2 + multiplier)
-        norm_y = math.sqrt(float(y @ y))
+        norm_y = math.sqrt(y.dot(y))
         if norm_y > 0.0:
             y = y * (radius / norm_y)  # removes the last ulp of infeasibility
         active = True
-    x = factors.Vt.T @ y
-    residual_vector = e - factors.W @ x
-    return BallLSQ(x, math.sqrt(float(residual_vector @ residual_vector)), active, multiplier,
-                   residual_vector)
+    x = factors.V.dot(y)
+    residual_vector = e - factors.W.dot(x)
+    return x, math.sqrt(residual_vector.dot(residual_vector)), active, multiplier, residual_vector
 
 
 def _secular_root(s2: NDArray[np.float64], a: NDArray[np.float64], radius: float, norm_ls: float) -> float:
@@ -310,7 +328,9 @@ class IdentificationSettings:
         The tie rule of docs/conventions.rst: the current mode stays when the best ``V_M`` is within
         ``tie_tol`` of its own.
     vicinity_max_iter
-        Iterations of the vicinity search per fit (each costs ``n_parameters + 2`` fits).
+        Iterations of the vicinity search per fit: Jacobians, each with one fit per step tried (a
+        family with a fast path differentiates exactly; else ``n_parameters`` more fits for the
+        forward differences).
     """
 
     window: int
@@ -345,6 +365,11 @@ def _readonly(array: NDArray[np.float64]) -> NDArray[np.float64]:
     array = np.array(array, dtype=float)
     array.setflags(write=False)
     return array
+
+
+def _freeze(array: NDArray[np.float64]) -> None:
+    """Make an array that nothing else holds read-only in place (no copy)."""
+    array.setflags(write=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -397,6 +422,22 @@ class Identification:
     def model(self) -> LTIModel:
         """The selected mode's fitted model."""
         return self.models[self.mode]
+
+
+def _identification(vm: NDArray[np.float64], mode: int, x_hat: NDArray[np.float64],
+                    x_hats: tuple[NDArray[np.float64], ...], models: tuple[LTIModel, ...],
+                    thetas: tuple[NDArray[np.float64] | None, ...], theta_hat: NDArray[np.float64] | None,
+                    missing: int, x0s: tuple[NDArray[np.float64], ...],
+                    disturbances: tuple[NDArray[np.float64], ...], window: int) -> Identification:
+    """``Identification(...)`` of every field, without the frozen ``__init__``'s eleven ``object.__setattr__``.
+
+    The per-step path: the instance is the same (a frozen dataclass without ``__post_init__``; its
+    fields written once into its ``__dict__``).
+    """
+    ident = object.__new__(Identification)
+    ident.__dict__.update(vm=vm, mode=mode, x_hat=x_hat, x_hats=x_hats, models=models, thetas=thetas,
+                          theta_hat=theta_hat, missing=missing, x0s=x0s, disturbances=disturbances, window=window)
+    return ident
 
 
 # ---------------------------------------------------------------------- per-(mode, L) data
@@ -572,13 +613,18 @@ def prediction_covariance(model: LTIModel, window: int, sigma: ArrayLike = 1.0,
     return np.asarray(0.5 * (covariance + covariance.T), dtype=float)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)
 class _ModeFit:
     vm: float
     x0: NDArray[np.float64]
     d: NDArray[np.float64]
     x_hat: NDArray[np.float64] | None  # None until asked for (vicinity search)
     residual_vector: NDArray[np.float64]
+
+
+def _state_of(fit: _ModeFit) -> NDArray[np.float64]:
+    """``fit.x_hat`` where it is known to be set (the fits of :meth:`Identifier.fit`)."""
+    return cast("NDArray[np.float64]", fit.x_hat)
 
 
 def _state_estimate(model: LTIModel, L: int, x0: NDArray, u: NDArray, d: NDArray) -> NDArray:
@@ -594,19 +640,23 @@ def _fit_complete(data: _WindowData, u: NDArray, y: NDArray, rho_x: float) -> _M
     """The fit (2) of a window without gaps from precomputed data (the per-step path)."""
     if data.solver is not None:
         e = data.solver.solve(y)
+        e -= data.HiG.dot(u)
     elif data.H_fortran is None:
-        e = y / data.D_d if data.D_d != 1.0 else y.copy()
+        if data.D_d != 1.0:
+            e = y / data.D_d
+            e -= data.HiG.dot(u)
+        else:
+            e = y - data.HiG.dot(u)
     else:
         e = dtrsv(data.H_fortran, y, lower=1)
-    e -= data.HiG @ u
-    solution = _ball_lsq(data.factors, e, rho_x)
-    d = solution.residual_vector  # d = H^{-1}(y - F x0 - G u) = e - W x0
+        e -= data.HiG.dot(u)
+    x0, residual, _, _, d = _ball_lsq_parts(data.factors, e, rho_x)  # d = H^{-1}(y - F x0 - G u) = e - W x0
     x_hat = None
-    if data.A_power is not None:
-        x_hat = data.A_power @ solution.x + data.P_u @ u
+    if data.A_power is not None and data.P_u is not None:
+        x_hat = data.A_power.dot(x0) + data.P_u.dot(u)
         if data.P_d is not None:
-            x_hat += data.P_d @ d
-    return _ModeFit(solution.residual, solution.x, d, x_hat, d)
+            x_hat += data.P_d.dot(d)
+    return _ModeFit(residual, x0, d, x_hat, d)
 
 
 def _fit_with_gaps(model: LTIModel, L: int, u: NDArray, y: NDArray, observed: NDArray,
@@ -668,6 +718,9 @@ class Identifier:
             None if mode.theta is None else _readonly(np.asarray(mode.theta)) for mode in bank.modes
         )
         self._vicinity = tuple(mode.is_vicinity for mode in bank.modes)
+        self._modes = tuple(bank.modes)
+        self._N = bank.N
+        self._tie_tol = settings.tie_tol
         self._siso = all(mode.model.is_siso for mode in bank.modes)
         self._m, self._p = bank.n_inputs, bank.n_outputs
 
@@ -740,40 +793,53 @@ class Identifier:
             L = u.shape[0] // self._m
         if L == 0:
             return self.prior(current_mode)
-        finite = np.isfinite(y)
-        n_missing = int(y.shape[0] - np.count_nonzero(finite))
-        if n_missing == y.shape[0]:
-            return self._all_missing(u, current_mode, previous)
-        observed = None if n_missing == 0 else finite
+        if math.isfinite(y.dot(y)):  # a scalar test: nothing is missing (the mask only when it fails)
+            n_missing, observed = 0, None
+        else:
+            finite = np.isfinite(y)
+            n_missing = int(y.shape[0] - np.count_nonzero(finite))
+            if n_missing == y.shape[0]:
+                return self._all_missing(u, current_mode, previous)
+            observed = None if n_missing == 0 else finite
         fits: list[_ModeFit] = []
         models: list[LTIModel] = []
         thetas: list[NDArray[np.float64] | None] = []
-        for n, mode in enumerate(self.bank.modes):
+        rho_x = self._rho_x
+        theta_n: NDArray[np.float64] | None
+        for n, mode in enumerate(self._modes):
             if observed is None:
-                fit_n = _fit_complete(self._data[n][L - 1], u, y, self._rho_x)
+                fit_n = _fit_complete(self._data[n][L - 1], u, y, rho_x)
             else:
-                fit_n = _fit_with_gaps(mode.model, L, u, y, observed, self._rho_x)
-            model_n, theta_n = mode.model, self._nominal_thetas[n]
+                fit_n = _fit_with_gaps(mode.model, L, u, y, observed, rho_x)
             if self._vicinity[n]:
                 warm = _warm_start(previous, n, mode)
                 model_n, theta_n, fit_n = self._search_vicinity(mode, L, u, y, observed, fit_n, warm)
+                # the search's fit may share its arrays with the search's own tables: copies
+                fit_n = _ModeFit(fit_n.vm, _readonly(fit_n.x0), _readonly(fit_n.d), _readonly(_state_of(fit_n)),
+                                 fit_n.residual_vector)
+            else:
+                model_n, theta_n = mode.model, self._nominal_thetas[n]
+                _freeze(fit_n.x0)  # new arrays of this fit only: read-only in place, no copy
+                _freeze(fit_n.d)
+                _freeze(_state_of(fit_n))
             fits.append(fit_n)
             models.append(model_n)
             thetas.append(theta_n)
         vm = np.array([f.vm for f in fits])
+        vm.flags.writeable = False
         selected = self._select(vm, current_mode)
-        x_hats = tuple(_readonly(cast(NDArray[np.float64], f.x_hat)) for f in fits)
-        return Identification(
-            vm=_readonly(vm), mode=selected, x_hat=x_hats[selected], x_hats=x_hats, models=tuple(models),
-            thetas=tuple(thetas), theta_hat=thetas[selected], missing=n_missing,
-            x0s=tuple(_readonly(f.x0) for f in fits),
-            disturbances=tuple(_readonly(self._disturbance_shape(f.d)) for f in fits), window=L,
+        x_hats = tuple([_state_of(f) for f in fits])
+        disturbances = tuple([f.d for f in fits]) if self._siso else tuple(
+            [_readonly(self._disturbance_shape(f.d)) for f in fits])
+        return _identification(
+            vm, selected, x_hats[selected], x_hats, tuple(models), tuple(thetas), thetas[selected], n_missing,
+            tuple([f.x0 for f in fits]), disturbances, L,
         )
 
     def _select(self, vm: NDArray[np.float64], current_mode: int) -> int:
         """Eq. (3) with the tie rule of docs/conventions.rst; ``argmin`` takes the lowest index among exact ties."""
-        best = int(np.argmin(vm))
-        if vm[current_mode] - vm[best] <= self.settings.tie_tol:
+        best = int(vm.argmin())
+        if vm[current_mode] - vm[best] <= self._tie_tol:
             return current_mode
         return best
 
@@ -784,16 +850,18 @@ class Identifier:
 
     def _check_window(self, u_window: Any, y_window: Any, current_mode: Any) -> tuple[NDArray, NDArray, int]:
         u = np.asarray(u_window, dtype=float)
-        y = np.array(y_window, dtype=float)  # a copy: the per-step path may work in place
+        y = np.array(y_window, dtype=float)  # a copy: the caller's array is never written through the fit
         if u.ndim != 1:
             raise ProblemError(f"u_window: expected a 1-d array, got shape {u.shape}")
         if y.shape != u.shape:
             raise ProblemError(f"y_window: expected shape {u.shape} (as u_window), got {y.shape}")
-        if u.shape[0] > self.window:
+        if u.shape[0] > self.settings.window:
             raise ProblemError(f"u_window: the window holds {u.shape[0]} samples,"
-                               f" more than T_b = {self.window}")
-        if not np.all(np.isfinite(u)):
+                               f" more than T_b = {self.settings.window}")
+        if not math.isfinite(u.dot(u)) and not np.all(np.isfinite(u)):  # the mask only when the scalar test fails
             raise ProblemError("u_window: the applied inputs must be finite")
+        if type(current_mode) is int and 0 <= current_mode < self._N:
+            return u, y, current_mode
         return u, y, self._mode_index(current_mode, "current_mode")
 
     def _check_block_window(self, u_window: Any, y_window: Any, current_mode: Any) -> tuple[NDArray, NDArray, int]:
@@ -913,9 +981,10 @@ class Identifier:
                 best_model, best_fit = evaluated
         try:
             f_floor = 1e-14 * (1.0 + float(np.linalg.norm(y if observed is None else y[observed])))
-            best_theta, best_model, best_fit = _levenberg_marquardt(
+            best_theta, best_model, best_fit, cache.secant = _ball_search(
                 evaluate, best_theta, best_model, best_fit, centre, radius,
                 self.settings.vicinity_max_iter, f_floor, jacobian if fast else None,
+                cache.secant if accepted else None,
             )
         except (AfdmpcError, ArithmeticError, np.linalg.LinAlgError, ValueError):
             pass  # keep the best point evaluated before the failure
@@ -927,7 +996,12 @@ class Identifier:
             if best_model is None:
                 best_theta, best_model, best_fit = centre, mode.model, nominal_fit
         if best_fit.x_hat is None:
-            best_fit = replace(best_fit, x_hat=_state_estimate(best_model, L, best_fit.x0, u, best_fit.d))
+            best_key = np.ascontiguousarray(best_theta, dtype=float).tobytes()
+            A_power, P_u, P_d = cache.propagators(best_key, L, best_model)  # kept by theta, as the models
+            x_hat = A_power.dot(best_fit.x0) + P_u.dot(u)
+            if P_d is not None:
+                x_hat += P_d.dot(best_fit.d)
+            best_fit = replace(best_fit, x_hat=x_hat)
         return best_model, _readonly(best_theta), best_fit
 
 
@@ -965,7 +1039,10 @@ class _VicinityCache:
         self.models: dict[bytes, LTIModel | None] = {}
         self.data: dict[tuple[int, bytes], _WindowData | None] = {}
         self.derivatives: dict[tuple[int, bytes], tuple[NDArray, NDArray] | None] = {}
+        self.state_maps: dict[tuple[int, bytes], tuple[LTIModel, tuple[NDArray, NDArray, NDArray | None]]] = {}
         self._point: Callable[[NDArray, bool], Any] | None = None
+        #: The secant term of the last search (:func:`_ball_search`), its warm start at the next sample.
+        self.secant: NDArray | None = None
         if isinstance(family, ModelFamily) and centre is not None:
             try:
                 point = family_point(family, centre)
@@ -1017,6 +1094,15 @@ class _VicinityCache:
             del table[next(iter(table))]
         table[key] = value
 
+    def propagators(self, key: bytes, L: int, model: LTIModel) -> tuple[NDArray, NDArray, NDArray | None]:
+        """:func:`_propagators` of the model at ``theta`` (the state estimate where a search ended)."""
+        data_key = (L, key)
+        cached = self.state_maps.get(data_key)
+        if cached is None or cached[0] is not model:
+            cached = (model, _propagators(model, L))
+            self._store(self.state_maps, data_key, cached)
+        return cached[1]
+
     def model(self, key: bytes, theta: NDArray) -> LTIModel | None:
         if key in self.models:
             return self.models[key]
@@ -1065,20 +1151,46 @@ def _project(theta: NDArray, centre: NDArray, radius: float) -> NDArray:
     return centre + offset * (radius / distance)
 
 
-def _levenberg_marquardt(evaluate, theta, model, fit, centre, radius, max_iter, f_floor, jacobian=None):
-    """Projected Levenberg-Marquardt on ``d(theta)`` inside ``||theta - centre|| <= radius``.
+#: The search stops when its quadratic model promises, or its last step achieved, a decrease of
+#: ``V_M^2 / 2`` below ``_SEARCH_RTOL * V_M^2`` (``V_M`` then changes by about this fraction of itself).
+_SEARCH_RTOL = 1e-10
 
-    Each step solves ``min ||r + J delta||^2 + mu ||delta||^2`` s.t. ``theta + delta`` in the ball
-    exactly (a ball-constrained least-squares problem in ``z = theta + delta - centre``); a step
-    is taken only when it lowers ``V_M``.  ``J`` is the Jacobian of the whitened residual
-    (variable projection: ``x_0`` is re-fitted at every ``theta``): ``jacobian(theta)`` when
-    given and not None, else forward differences.  Stops at ``V_M <= f_floor`` (a fit at
-    round-off), on a negligible step or decrease, or after ``max_iter`` iterations.
+
+def _ball_search(evaluate, theta, model, fit, centre, radius, max_iter, f_floor, jacobian=None, secant=None):
+    r"""Minimise ``V_M(theta) = ||r(theta)||`` over the ball ``||theta - centre|| <= radius`` (eq. 3 on ``Theta_n``).
+
+    A trust-region Newton search with the exact Jacobian and a secant second-order term.  At
+    ``theta`` with the residual ``r``, its Jacobian ``J`` (``jacobian(theta)`` when given and not
+    None, else forward differences) and the gradient ``g = J' r`` of ``V_M^2 / 2``, the step
+    minimises the model
+
+    .. math::
+
+        m(\delta) = g'\delta + \tfrac12 \delta' (J'J + S + \mu I) \delta
+        \quad \text{s.t.} \quad \|\theta + \delta - \theta_n\| \le \rho_\theta
+
+    globally (one ``p x p`` eigendecomposition per iteration, then the secular equation of the
+    ball for any ``mu``; :func:`_ball_model_step`): the ball itself is the trust region, and
+    ``mu = 0`` (the full step) unless a step failed to lower ``V_M``.  ``S`` approximates the
+    second-order term :math:`\sum_i r_i \nabla^2 r_i` that Gauss-Newton neglects, which makes
+    Gauss-Newton converge only linearly where the residual is not small (on the edge of a ball
+    that does not hold the plant, or inside it with noisy data); it is built by the symmetric
+    rank-one secant update (:func:`_secant_update`) from the exact Jacobians of successive
+    points, so the steps become Newton steps and the convergence superlinear.  ``secant`` is
+    ``S`` at the end of the previous sample's search (its warm start, as ``theta`` is
+    warm-started); ``S`` is dropped when a step with it fails.
+
+    A step is taken only when it lowers ``V_M``.  Stops at ``V_M <= f_floor`` (a fit at
+    round-off), when the model promises, or the last step achieved, a decrease of ``V_M^2 / 2``
+    below ``_SEARCH_RTOL V_M^2`` (``V_M`` would change by less than that fraction of itself: the
+    model's promise needs no evaluation to be turned down), on a negligible step, or after
+    ``max_iter`` iterations.  Returns ``(theta, model, fit, S)``.
     """
     p = theta.shape[0]
-    r = fit.residual_vector
-    f = fit.vm
-    mu = None
+    r, f = fit.residual_vector, fit.vm
+    S = secant if secant is not None and secant.shape == (p, p) else np.zeros((p, p))
+    mu = 0.0
+    previous: tuple[NDArray, NDArray, NDArray] | None = None  # theta, g, J before the last accepted step
     for _ in range(max_iter):
         if f <= f_floor:
             break
@@ -1086,35 +1198,175 @@ def _levenberg_marquardt(evaluate, theta, model, fit, centre, radius, max_iter, 
         if J is None:
             J = _difference_jacobian(evaluate, theta, r)
             if J is None:
-                return theta, model, fit
-        scale = float(np.sum(J * J))
-        if scale == 0.0:
+                break
+        g = J.T.dot(r)
+        if previous is not None:
+            S = _secant_update(S, theta - previous[0], (J - previous[2]).T.dot(r))
+        JJ = J.T.dot(J)
+        scale = float(np.trace(JJ))
+        if not scale > 0.0 or not math.isfinite(scale):
             break
-        if mu is None:
-            mu = 1e-6 * scale
+        kappa, Q = _model_eigen(JJ, S)
+        if kappa is None:
+            S = np.zeros((p, p))
+            kappa, Q = _model_eigen(JJ, S)
+            if kappa is None:
+                break
         offset = theta - centre
-        step_tol = 4.0 * _EPS * (1.0 + math.sqrt(float(theta @ theta)))
-        improved = False
+        step_tol = 4.0 * _EPS * (1.0 + math.sqrt(theta.dot(theta)))
+        half_f2 = 0.5 * f * f
+        improved = done = False
         for _attempt in range(10):
-            root_mu = math.sqrt(mu)
-            W = np.vstack([J, root_mu * np.eye(p)])
-            e = np.concatenate([J @ offset - r, root_mu * offset])
-            candidate = centre + _ball_lsq(_search_svd(W), e, radius).x
+            z, predicted = _ball_model_step(Q, kappa, mu, offset, g, radius)
+            candidate = centre + z
             step = candidate - theta
-            if math.sqrt(float(step @ step)) <= step_tol:
-                return theta, model, fit
+            if math.sqrt(step.dot(step)) <= step_tol or predicted <= _SEARCH_RTOL * 2.0 * half_f2:
+                done = True  # converged: nothing worth an evaluation is left in the model
+                break
             evaluated = evaluate(candidate)
             if evaluated is not None and evaluated[1].vm < f:
-                decrease = f - evaluated[1].vm
+                f_new = evaluated[1].vm
+                achieved = half_f2 - 0.5 * f_new * f_new
+                previous = (theta, g, J)
                 theta, (model, fit) = candidate, evaluated
-                r, f = fit.residual_vector, fit.vm
-                mu *= 0.1
-                improved = decrease > 1e-10 * (f + decrease)
+                r, f = fit.residual_vector, f_new
+                # the model was good: back to the full step; else keep some damping
+                mu = 0.0 if achieved >= 0.25 * predicted else 0.1 * mu
+                done = achieved <= _SEARCH_RTOL * f * f
+                improved = True
                 break
-            mu = max(mu * 10.0, 1e-12 * scale)
-        if not improved:
+            if np.any(S):  # a failed step: first without the secant term, then damped
+                S = np.zeros((p, p))
+                kappa, Q = _model_eigen(JJ, S)
+                if kappa is None:
+                    break
+                continue
+            mu = max(10.0 * mu, 1e-8 * scale)
+        if done or not improved:
             break
-    return theta, model, fit
+    return theta, model, fit, S
+
+
+def _model_eigen(JJ: NDArray, S: NDArray) -> tuple[NDArray | None, NDArray]:
+    """The eigenvalues (ascending) and vectors of the model Hessian ``J'J + S`` (None when not finite).
+
+    Two parameters in closed form (a Jacobi rotation), more by ``numpy.linalg.eigh``.
+    """
+    H = JJ + S
+    if H.shape == (2, 2):
+        a, b, c = float(H[0, 0]), 0.5 * float(H[0, 1] + H[1, 0]), float(H[1, 1])
+        if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+            return None, H
+        mean, radius = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+        large = mean + radius if mean >= 0.0 else mean - radius  # the eigenvalue of largest magnitude
+        other = (a * c - b * b) / large if large != 0.0 else 0.0  # the other, without cancellation
+        low, high = (other, large) if mean >= 0.0 else (large, other)  # high = mean + radius
+        phi = 0.5 * math.atan2(2.0 * b, a - c)  # (cos, sin) is the eigenvector of mean + radius
+        cos, sin = math.cos(phi), math.sin(phi)
+        return np.array([low, high]), np.array([[-sin, cos], [cos, sin]])
+    if not np.all(np.isfinite(H)):
+        return None, H
+    kappa, Q = np.linalg.eigh(0.5 * (H + H.T))
+    return kappa, Q
+
+
+def _ball_model_step(Q: NDArray, kappa: NDArray, mu: float, offset: NDArray, g: NDArray,
+                     radius: float) -> tuple[NDArray, float]:
+    r"""The global minimiser ``z = theta + delta - c`` of the model of :func:`_ball_search` in the ball.
+
+    The model is :math:`g'\delta + \frac12 \delta' (H + \mu I)\delta`.
+
+    ``H = Q diag(kappa) Q'`` symmetric, possibly indefinite (the secant term).  In ``z`` the model is
+    :math:`\frac12 z'Kz - b'z` with ``K = H + mu I`` and ``b = K offset - g``: the unconstrained
+    minimiser ``K^{-1} b`` when ``K`` is positive definite and it lies in the ball, else
+    ``(K + lambda I)^{-1} b`` on the sphere with ``lambda > max(0, -kappa_min)`` the root of the
+    secular equation of :func:`ball_constrained_lsq` (shifted by ``-kappa_min`` for an indefinite
+    ``K``; in the "hard case", where that root does not exist, ``lambda = -kappa_min`` and the
+    step is completed to the sphere along the eigenvector of ``kappa_min``; the trust-region
+    subproblem, Moré and Sorensen).  Also returns the predicted decrease
+    :math:`-(g'\delta + \frac12 \delta' H \delta)` of the undamped model (>= 0).
+    """
+    k = kappa + mu
+    offset_q, g_q = Q.T.dot(offset), Q.T.dot(g)
+    beta = k * offset_q - g_q  # Q' b
+    k_min = float(k[0])
+    scale = max(float(abs(k[-1])), 1e-300)
+    if k_min > 1e-12 * scale:
+        y = beta / k
+        norm = math.sqrt(y.dot(y))
+        shift = 0.0
+    else:  # indefinite or singular: the solution lies on the sphere, lambda > -k_min
+        shift = 1e-12 * scale - k_min
+        y = beta / (k + shift)
+        norm = math.sqrt(y.dot(y))
+        if norm <= radius:  # the hard case: lambda = -k_min (to round-off), then along the eigenvector
+            if radius > 0.0:
+                y = y.copy()
+                y[0] += math.copysign(math.sqrt(max(radius * radius - (norm * norm - y[0] * y[0]), 0.0)) - abs(y[0]),
+                                      y[0] if y[0] != 0.0 else 1.0)
+            norm = radius + 1.0  # handled: skip the secular equation below
+            shift = math.nan
+    if norm > radius and not math.isnan(shift):
+        if radius == 0.0:
+            y = np.zeros_like(y)
+        else:
+            k_shifted = k + shift
+            lam = _secular_root_small(k_shifted.tolist(), beta.tolist(), radius, norm)
+            y = beta / (k_shifted + lam)
+            norm_y = math.sqrt(y.dot(y))
+            if norm_y > 0.0:
+                y = y * (radius / norm_y)
+    z = Q.dot(y)
+    delta_q = y - offset_q  # Q' delta
+    predicted = -(g_q.dot(delta_q) + 0.5 * (kappa * delta_q).dot(delta_q))
+    return z, float(predicted)
+
+
+def _secular_root_small(s2: list[float], a: list[float], radius: float, norm_ls: float) -> float:
+    """:func:`_secular_root` on Python floats (the few parameters of a vicinity: no array per iteration)."""
+    inverse_radius = 1.0 / radius
+    lower = 0.0
+    upper = math.sqrt(sum([v * v for v in a])) * inverse_radius
+    lam = 0.0
+    f = 1.0 / norm_ls - inverse_radius
+    pairs = list(zip(a, s2, strict=True))
+    y = [ai / si for ai, si in pairs]
+    for _ in range(200):
+        phi = sum([v * v for v in y])
+        derivative = sum([v * v / (si + lam) for v, (_, si) in zip(y, pairs, strict=True)]) / (phi * math.sqrt(phi))
+        if f < 0.0:
+            lower = max(lower, lam)
+        else:
+            upper = min(upper, lam)
+        step = -f / derivative if derivative > 0.0 else math.inf
+        candidate = lam + step
+        if not (lower <= candidate <= upper) or not math.isfinite(candidate):
+            candidate = 0.5 * (lower + upper)
+        if f == 0.0 or abs(step) <= 4.0 * _EPS * lam or upper - lower <= 4.0 * _EPS * upper:
+            if lower <= candidate <= upper:
+                lam = candidate
+            break
+        lam = candidate
+        y = [ai / (si + lam) for ai, si in pairs]
+        f = 1.0 / math.sqrt(sum([v * v for v in y])) - inverse_radius
+    return lam
+
+
+def _secant_update(S: NDArray, s: NDArray, y_sharp: NDArray) -> NDArray:
+    r"""The symmetric rank-one secant update of ``S ~ sum_i r_i Hess r_i`` (structured as in NL2SOL).
+
+    ``s`` the step and ``y_sharp = (J_+ - J)' r_+`` (the change of the gradient ``J'r`` that
+    ``J'J`` does not explain): ``S_+ = S + d d' / (d's)``, ``d = y_sharp - S s``, so that
+    ``S_+ s = y_sharp``.  Symmetric rank one rather than BFGS-like: on the edge of the ball the
+    Hessian of ``V_M^2 / 2`` along the sphere may be indefinite (the ball's multiplier makes up
+    for it).  Skipped when ``d's`` is negligible.
+    """
+    d = y_sharp - S.dot(s)
+    ds = float(d.dot(s))
+    if not abs(ds) > 1e-8 * math.sqrt(float(d.dot(d)) * float(s.dot(s))) or not math.isfinite(ds):
+        return S
+    updated = S + np.outer(d, d) / ds
+    return updated if np.all(np.isfinite(updated)) else S
 
 
 def _difference_jacobian(evaluate, theta: NDArray, r: NDArray) -> NDArray | None:
@@ -1166,9 +1418,9 @@ def _search_svd(W: NDArray[np.float64]) -> SVDFactors:
             return _svd_factors(W)
         lwork = _GESDD_WORK.setdefault((m, n), max(int(work.real), 1))
     U, s, Vt, info = _GESDD(W, compute_uv=1, lwork=lwork, full_matrices=0)
-    if info != 0 or not np.all(np.isfinite(s)):
+    if info != 0 or not math.isfinite(s.sum()):  # (a sum that overflows takes the same path, to the same result)
         return _svd_factors(W)  # with its fallback to gesvd
-    rank = int(np.sum(s > max(m, n) * _EPS * s[0])) if s[0] > 0.0 else 0
+    rank = int(np.count_nonzero(s > max(m, n) * _EPS * s[0])) if s[0] > 0.0 else 0
     return SVDFactors(W, np.ascontiguousarray(U[:, :rank]), s[:rank].copy(), np.ascontiguousarray(Vt[:rank]))
 
 
@@ -1204,7 +1456,7 @@ def _point_lifting(point: Any, L: int, derivatives: bool) -> tuple[NDArray, NDAr
     R = np.empty((L, q * n))
     R[0] = R0
     for k in range(1, L):
-        R[k] = R[k - 1] @ A_hat
+        np.dot(R[k - 1], A_hat, out=R[k])
     g = np.zeros((q, L + 1))  # the appended zero fills the Toeplitz matrix above its diagonal
     g[:, 0] = g0
     g[:, 1:L] = (R[:-1] @ M).T
@@ -1226,9 +1478,9 @@ def _point_window_data(point: Any, L: int) -> tuple[_WindowData, tuple[NDArray, 
     """
     D_d = _static_disturbance(point)
     derivatives = point.dA is not None and not (np.any(point.dE) or np.any(point.dD_d))
-    F, G = _point_lifting(point, L, derivatives)
-    data = _WindowData(None, D_d, G[0] / D_d, _search_svd(F[0] / D_d), None, None, None)
-    return data, ((F[1:] / D_d, G[1:] / D_d) if derivatives else None)
+    F, G = _whitened_lifting(point, L, derivatives, D_d)
+    data = _WindowData(None, D_d, G[0], _search_svd(F[0]), None, None, None)
+    return data, ((F[1:], G[1:]) if derivatives else None)
 
 
 def _point_derivatives(point: Any, L: int) -> tuple[NDArray, NDArray] | None:
@@ -1240,8 +1492,16 @@ def _point_derivatives(point: Any, L: int) -> tuple[NDArray, NDArray] | None:
     D_d = _static_disturbance(point)
     if point.dA is None or np.any(point.dE) or np.any(point.dD_d):
         return None
-    F, G = _point_lifting(point, L, True)
-    return F[1:] / D_d, G[1:] / D_d
+    F, G = _whitened_lifting(point, L, True, D_d)
+    return F[1:], G[1:]
+
+
+def _whitened_lifting(point: Any, L: int, derivatives: bool, D_d: float) -> tuple[NDArray, NDArray]:
+    """:func:`_point_lifting` divided by ``D_d`` (``H_L = D_d I``), C-contiguous: the same arrays on every path."""
+    F, G = _point_lifting(point, L, derivatives)
+    if D_d != 1.0:
+        F, G = F / D_d, G / D_d
+    return np.ascontiguousarray(F), np.ascontiguousarray(G)
 
 
 def _fit_point(data: _WindowData, u: NDArray, y: NDArray, observed: NDArray | None,
@@ -1299,4 +1559,4 @@ def _residual_jacobian(factors: SVDFactors, solution: BallLSQ, dW: NDArray, dHiG
         Mx = Vt.T @ (inverse * (Vt @ x))
         dx -= np.outer(Mx, (x @ dx) / float(x @ Mx))
     J = v.T - W @ dx
-    return J if np.all(np.isfinite(J)) else None
+    return J if math.isfinite(J.sum()) or np.all(np.isfinite(J)) else None
