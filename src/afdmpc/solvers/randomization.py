@@ -320,6 +320,37 @@ def _value(a, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol):
 
 
 @njit(cache=True)
+def _value_capped(a, cap, first, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol):
+    """``f`` at ``a`` when it is at most ``cap``; otherwise a value above ``cap``, and early.
+
+    The same feasibility tests as :func:`_value`; the pieces are scanned from ``first`` on and
+    the scan stops at the first piece above ``cap`` (the candidate is then rejected whatever the
+    other pieces are).  When ``f(a) <= cap`` every piece is seen and the value is exactly
+    :func:`_value`'s (a maximum does not depend on the order of its terms), so a search that
+    only compares the result with ``cap`` decides as with :func:`_value`.  Returns ``(value,
+    piece)``: ``piece`` the one found above ``cap`` (``first`` otherwise), the natural first try
+    for the next candidate, since the envelope's top piece changes slowly along a line.
+    """
+    if not (a_lo <= a <= a_hi):
+        return np.inf, first
+    for l in range(sigma.shape[0]):
+        if (sigma[l] * a + tau[l]) * a + omega[l] < 1.0 - sep_tol:
+            return np.inf, first
+    K = alpha.shape[0]
+    fa = -np.inf
+    for i in range(K):
+        k = first + i
+        if k >= K:
+            k -= K
+        v = (alpha[k] * a + beta[k]) * a + gamma[k]
+        if v > fa:
+            fa = v
+            if fa > cap:
+                return fa, k
+    return fa, first
+
+
+@njit(cache=True)
 def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo, h_hi, size):
     """Exact minimum of ``max_k (alpha_k a^2 + beta_k a + gamma_k)`` over the feasible ``a`` of one line.
 
@@ -373,6 +404,7 @@ def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo
                     best_a = a
     span = max(abs(a_lo), abs(a_hi))
     finite = span < np.inf
+    top = 0  # the piece that last rejected a crossing (tried first at the next one)
     if finite:
         for k in range(K):
             h_lo[k] = (alpha[k] * a_lo + beta[k]) * a_lo + gamma[k]
@@ -401,7 +433,7 @@ def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo
                     continue
                 if (ak * a + bk) * a + gk > best_f:
                     continue
-                fa = _value(a, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol)
+                fa, top = _value_capped(a, best_f, top, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol)
                 if fa < best_f or (fa == best_f and abs(a) < abs(best_a)):
                     best_f = fa
                     best_a = a
