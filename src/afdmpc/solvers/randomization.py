@@ -351,6 +351,31 @@ def _value_capped(a, cap, first, a_lo, a_hi, alpha, beta, gamma, sigma, tau, ome
 
 
 @njit(cache=True)
+def _fixed_candidates(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol):
+    """The best of the candidates that do not depend on the pieces: ``a = 0``, the finite ends of
+    ``[a_lo, a_hi]`` and the roots of every separation constraint (the ends of its feasible
+    intervals).  Ties go to the smaller ``|a|``; returns ``(a, f)``, ``f = inf`` if none is feasible."""
+    L = omega.shape[0]
+    best_a = 0.0
+    best_f = _value(0.0, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol)
+    for t in range(2 + 2 * L):
+        if t == 0:
+            a = a_lo
+        elif t == 1:
+            a = a_hi
+        else:
+            r1, r2 = _real_roots(sigma[(t - 2) // 2], tau[(t - 2) // 2], omega[(t - 2) // 2] - 1.0)
+            a = r1 if t % 2 == 0 else r2
+        if not np.isfinite(a):
+            continue
+        fa = _value(a, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol)
+        if fa < best_f or (fa == best_f and abs(a) < abs(best_a)):
+            best_f = fa
+            best_a = a
+    return best_a, best_f
+
+
+@njit(cache=True)
 def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo, h_hi, size):
     """Exact minimum of ``max_k (alpha_k a^2 + beta_k a + gamma_k)`` over the feasible ``a`` of one line.
 
@@ -374,25 +399,9 @@ def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo
     included) the roots are computed.
     """
     K = gamma.shape[0]
-    L = omega.shape[0]
     if not a_lo <= a_hi:
         return 0.0, np.inf
-    best_a = 0.0
-    best_f = _value(0.0, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol)
-    for t in range(2 + 2 * L):
-        if t == 0:
-            a = a_lo
-        elif t == 1:
-            a = a_hi
-        else:
-            r1, r2 = _real_roots(sigma[(t - 2) // 2], tau[(t - 2) // 2], omega[(t - 2) // 2] - 1.0)
-            a = r1 if t % 2 == 0 else r2
-        if not np.isfinite(a):
-            continue
-        fa = _value(a, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol)
-        if fa < best_f or (fa == best_f and abs(a) < abs(best_a)):
-            best_f = fa
-            best_a = a
+    best_a, best_f = _fixed_candidates(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol)
     for k in range(K):
         ak = alpha[k]
         if ak > 0.0:
@@ -438,6 +447,150 @@ def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo
                     best_f = fa
                     best_a = a
     return best_a, best_f
+
+
+#: Lines with more pieces than this are searched along the upper envelope of the pieces
+#: (:func:`_search_envelope`, about ``K`` root computations per breakpoint of the envelope), lines
+#: with at most this many by every crossing of two pieces (:func:`_search_one`, ``K(K-1)/2``
+#: pairs).  A compile-time constant of the kernels.
+ENVELOPE_MIN_PIECES = 64
+#: Relative width of a tie between two pieces' values in the envelope walk (a few hundred
+#: roundings of the value of a piece at its scale).
+_TIE = 1e-13
+
+
+@njit(cache=True)
+def _top_piece(a, alpha, beta, values, scale):
+    """The piece on top of the envelope just right of ``a``, from ``values[k] = h_k(a)``: among
+    the pieces within ``_TIE`` times the scale of the largest value of it, the one of largest slope
+    ``2 alpha_k a + beta_k``, then of largest curvature ``alpha_k``.  Returns ``(k, max_k h_k(a))``."""
+    K = values.shape[0]
+    top = 0
+    high = values[0]
+    for k in range(1, K):
+        if values[k] > high:
+            high = values[k]
+            top = k
+    floor = high - _TIE * scale[top]
+    best = top
+    best_slope = 2.0 * alpha[top] * a + beta[top]
+    for k in range(K):
+        if k == top or values[k] < floor:
+            continue
+        slope = 2.0 * alpha[k] * a + beta[k]
+        if slope > best_slope or (slope == best_slope and alpha[k] > alpha[best]):
+            best = k
+            best_slope = slope
+    return best, high
+
+
+@njit(cache=True)
+def _search_envelope(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, values, h_hi, scale):
+    """The minimum of :func:`_search_one`, found by a walk along the upper envelope ``f = max_k h_k``.
+
+    On a finite interval ``[a_lo, a_hi]`` the walk starts with the top piece at ``a_lo``
+    (:func:`_top_piece`) and goes from breakpoint to breakpoint: the next one is the smallest
+    root ``r > a`` of ``h_j - h_k`` (:func:`_real_roots`, as in the pairwise search) at which a
+    piece ``j`` overtakes the top piece ``k`` (the larger root when ``h_j - h_k`` is convex, the
+    smaller when concave, the root of a rising line), and at ``r`` the top piece is chosen again
+    among all pieces (so a piece missed by rounding is caught up at the next breakpoint).  On each
+    segment ``f`` is the top piece, so its minimum over a feasible interval lies at a breakpoint,
+    at the stationary point of a convex top piece inside the segment, at an end of the interval or
+    at a root of a separation constraint: those are the candidates, with ``a = 0``, and all are
+    evaluated exactly (as :func:`_value`), so ``f`` at the returned point is the true value even
+    if a breakpoint were missed (only the minimum could then be higher).  A candidate where the
+    top piece already exceeds the best value is skipped (``f >= h_k``).  A pair whose difference
+    has no root in ``[a, a_hi]`` is skipped by the sign test of :func:`_search_one`.
+
+    Falls back to :func:`_search_one` (same arguments; ``values``, ``h_hi``, ``scale`` are work
+    arrays of length K) on an infinite interval, on non-finite coefficients or values, and when
+    the walk passes ``4 K + 8`` breakpoints (an envelope of K quadratics has at most ``4 K - 2``
+    segments; more means it stalls on rounding).  Returns ``(a, f)``.
+    """
+    K = gamma.shape[0]
+    if not a_lo <= a_hi:
+        return 0.0, np.inf
+    span = max(abs(a_lo), abs(a_hi))
+    if not span < np.inf:
+        return _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, values, h_hi, scale)
+    for k in range(K):
+        values[k] = (alpha[k] * a_lo + beta[k]) * a_lo + gamma[k]
+        h_hi[k] = (alpha[k] * a_hi + beta[k]) * a_hi + gamma[k]
+        scale[k] = (abs(alpha[k]) * span + abs(beta[k])) * span + abs(gamma[k])
+        if not (abs(values[k]) < np.inf and abs(h_hi[k]) < np.inf and scale[k] < np.inf):
+            return _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, values, h_hi, scale)
+    best_a, best_f = _fixed_candidates(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol)
+    a = a_lo
+    top, _ = _top_piece(a, alpha, beta, values, scale)
+    for _step in range(4 * K + 8):
+        # the next breakpoint: the first root r > a at which a piece j rises above the top piece
+        ak = alpha[top]
+        bk = beta[top]
+        gk = gamma[top]
+        hk = values[top]
+        hk_hi = h_hi[top]
+        sk = scale[top]
+        r = a_hi
+        found = False
+        for j in range(K):
+            if j == top:
+                continue
+            c2 = alpha[j] - ak
+            c1 = beta[j] - bk
+            margin = _ROOT_MARGIN * (scale[j] + sk)
+            if values[j] - hk < -margin and h_hi[j] - hk_hi < -margin:
+                if c2 >= 0.0 or _monotone(c2, c1, a, a_hi, span):
+                    continue  # h_j stays below h_top on [a, a_hi]
+            r1, r2 = _real_roots(c2, c1, gamma[j] - gk)
+            if c2 > 0.0:
+                x = max(r1, r2) if r2 == r2 else np.nan  # one root only: a double root, no crossing
+            elif c2 < 0.0:
+                x = min(r1, r2) if r2 == r2 else np.nan
+            else:
+                x = r1 if c1 > 0.0 else np.nan
+            if a < x < r:  # also rejects NaN
+                r = x
+                found = True
+        # the top piece on [a, r]: its stationary point when convex and inside
+        if ak > 0.0:
+            x = -bk / (2.0 * ak)
+            if a < x < r and (ak * x + bk) * x + gk <= best_f:
+                fx = _value(x, a_lo, a_hi, alpha, beta, gamma, sigma, tau, omega, sep_tol)
+                if fx < best_f or (fx == best_f and abs(x) < abs(best_a)):
+                    best_f = fx
+                    best_a = x
+        if not found:
+            return best_a, best_f
+        a = r
+        for k in range(K):
+            values[k] = (alpha[k] * a + beta[k]) * a + gamma[k]
+        top, high = _top_piece(a, alpha, beta, values, scale)
+        # f(r) is the largest value (the same terms as _value's) where r is feasible
+        if high <= best_f and _feasible(a, a_lo, a_hi, sigma, tau, omega, sep_tol):
+            if high < best_f or abs(a) < abs(best_a):
+                best_f = high
+                best_a = a
+    return _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, values, h_hi, scale)
+
+
+@njit(cache=True)
+def _feasible(a, a_lo, a_hi, sigma, tau, omega, sep_tol):
+    """The feasibility test of :func:`_value`."""
+    if not (a_lo <= a <= a_hi):
+        return False
+    for l in range(sigma.shape[0]):
+        if (sigma[l] * a + tau[l]) * a + omega[l] < 1.0 - sep_tol:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _search(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, w1, w2, w3):
+    """The exact line search: :func:`_search_envelope` for more than ``ENVELOPE_MIN_PIECES``
+    pieces, :func:`_search_one` otherwise (``w1, w2, w3``: work arrays of length K)."""
+    if gamma.shape[0] > ENVELOPE_MIN_PIECES:
+        return _search_envelope(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, w1, w2, w3)
+    return _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, w1, w2, w3)
 
 
 @njit(cache=True)
@@ -488,8 +641,7 @@ def _search_lines(directions, dA, grad_half, gamma, e, g0, dR, sep_half, omega, 
             continue
         _along_line(dA, grad_half, directions, i, alpha, beta)
         _along_line(dR, sep_half, directions, i, sigma, tau)
-        out_a[i], out_f[i] = _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo, h_hi,
-                                         size)
+        out_a[i], out_f[i] = _search(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo, h_hi, size)
 
 
 @njit(cache=True)
