@@ -25,7 +25,12 @@ products with the data over draws (BLAS) and runs the line searches in a compile
 skips a candidate defined by piece ``k`` when ``h_k`` there already exceeds the best value
 found (``f >= h_k``), and the roots of a crossing ``h_k = h_m`` when a sign test at the ends of
 the line's interval shows that none lies in it: the result is the same as evaluating every
-candidate.  The factor of ``U``, the clipping at the centre and the ordering of the points are
+candidate.  With more than ``ENVELOPE_MIN_PIECES`` pieces the ``K(K-1)/2`` crossings are too
+many (a growing bank has hundreds of pieces); the search then walks along the upper envelope of
+the pieces and takes as candidates only the crossings where the top piece changes and the
+stationary points of the convex top pieces (about ``K`` root computations per breakpoint of the
+envelope); every candidate is still evaluated exactly, and the minimum is the same (the same
+roots, by the same formula).  The factor of ``U``, the clipping at the centre and the ordering of the points are
 compiled too (numpy's BLAS products are kept where they fix the rounding of the results).
 :func:`randomize_reference` is the plain per-draw Python loop, kept as the slow path of the
 benchmarks and as a cross-check in the tests.  The same exact line search, on one line through
@@ -55,6 +60,7 @@ __all__ = [
     "violation_value",
     "CLIP_TOL",
     "SEPARATION_TOL",
+    "ENVELOPE_MIN_PIECES",
 ]
 
 #: Rows of the polytope that ``phi`` violates by at most this much count as met at ``a = 0``.
@@ -452,8 +458,11 @@ def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo
 #: Lines with more pieces than this are searched along the upper envelope of the pieces
 #: (:func:`_search_envelope`, about ``K`` root computations per breakpoint of the envelope), lines
 #: with at most this many by every crossing of two pieces (:func:`_search_one`, ``K(K-1)/2``
-#: pairs).  A compile-time constant of the kernels.
-ENVELOPE_MIN_PIECES = 64
+#: pairs).  On the lines of a bank of 8 models the walk costs 1.4 us against 2.8 us for 32
+#: pieces, 1.7 against 7.8 for 64 and 4.3 against 285 for 280; at 16 pieces or fewer both take
+#: about 1.2 us, and the built-in scenarios (at most 30 pieces) keep the pairwise search.  A
+#: compile-time constant of the kernels (changing it needs a recompilation).
+ENVELOPE_MIN_PIECES = 32
 #: Relative width of a tie between two pieces' values in the envelope walk (a few hundred
 #: roundings of the value of a piece at its scale).
 _TIE = 1e-13
@@ -621,7 +630,7 @@ def _search_lines(directions, dA, grad_half, gamma, e, g0, dR, sep_half, omega, 
     ``Q_c d`` and ``g0`` (J,) is ``Q_c phi + q_c`` (clipped); ``dR``, ``sep_half``, ``omega`` are
     the same for the separation constraints.  Writes the minimiser and the minimum of line ``i``
     to ``out_a[i]`` and ``out_f[i]`` (``inf`` when the line has no feasible point); the search
-    itself is :func:`_search_one`.
+    itself is :func:`_search` (the pairwise search, or the envelope walk for many pieces).
     """
     D, n = directions.shape
     K = gamma.shape[0]
@@ -705,8 +714,7 @@ def _line_minimum_at(u, d, A, b, g, Q_c, q_c, R, r, s, sep_tol):
         e[0, j] = acc_e
         g0[j] = min(1.0, max(-1.0, acc_g))  # u is feasible: clip its round-off
     a_lo, a_hi = _interval(e, g0, 0)
-    return _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, np.empty(K), np.empty(K),
-                       np.empty(K))
+    return _search(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, np.empty(K), np.empty(K), np.empty(K))
 
 
 class _Centre:
