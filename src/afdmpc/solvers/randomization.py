@@ -463,34 +463,57 @@ def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo
 #: about 1.2 us, and the built-in scenarios (at most 30 pieces) keep the pairwise search.  A
 #: compile-time constant of the kernels (changing it needs a recompilation).
 ENVELOPE_MIN_PIECES = 32
-#: Relative width of a tie between two pieces' values in the envelope walk (a few hundred
-#: roundings of the value of a piece at its scale).
-_TIE = 1e-13
 
 
 @njit(cache=True)
-def _top_piece(a, alpha, beta, values, scale):
-    """The piece on top of the envelope just right of ``a``, from ``values[k] = h_k(a)``: among
-    the pieces within ``_TIE`` times the scale of the largest value of it, the one of largest slope
-    ``2 alpha_k a + beta_k``, then of largest curvature ``alpha_k``.  Returns ``(k, max_k h_k(a))``."""
-    K = values.shape[0]
+def _top_piece(a, alpha, beta, values):
+    """The largest of ``values[k] = h_k(a)``; ties: larger slope ``2 alpha_k a + beta_k``, then
+    larger curvature ``alpha_k``.  Returns ``(k, max_k h_k(a))``."""
     top = 0
-    high = values[0]
-    for k in range(1, K):
-        if values[k] > high:
-            high = values[k]
+    for k in range(1, values.shape[0]):
+        v = values[k]
+        if v > values[top]:
             top = k
-    floor = high - _TIE * scale[top]
-    best = top
-    best_slope = 2.0 * alpha[top] * a + beta[top]
-    for k in range(K):
-        if k == top or values[k] < floor:
-            continue
-        slope = 2.0 * alpha[k] * a + beta[k]
-        if slope > best_slope or (slope == best_slope and alpha[k] > alpha[best]):
-            best = k
-            best_slope = slope
-    return best, high
+        elif v == values[top]:
+            slope = 2.0 * alpha[k] * a + beta[k]
+            slope_top = 2.0 * alpha[top] * a + beta[top]
+            if slope > slope_top or (slope == slope_top and alpha[k] > alpha[top]):
+                top = k
+    return top, values[top]
+
+
+@njit(cache=True)
+def _overtakes(c2, c1, c0, a):
+    """Where ``p(x) = c2 x^2 + c1 x + c0`` (a difference ``h_j - h_k``) is positive, seen from ``a``.
+
+    Returns ``(above, x)``: ``above`` when ``p > 0`` just right of ``a`` (``h_j`` is above
+    ``h_k`` there), else ``x`` the first root ``x > a`` at which ``p`` turns positive (NaN if
+    none).  Decided from the roots of :func:`_real_roots` alone (the larger root of a convex
+    ``p``, the smaller of a concave one, the root of a rising line), so that the pieces' order
+    never contradicts the crossings the walk finds: with the same roots, ``-p`` is positive
+    just right of ``a`` only where ``p`` is not.
+    """
+    r1, r2 = _real_roots(c2, c1, c0)
+    if c2 == 0.0:
+        if c1 > 0.0:
+            return a >= r1, (r1 if r1 > a else np.nan)
+        if c1 < 0.0:
+            return a < r1, np.nan
+        return c0 > 0.0, np.nan
+    if r1 != r1:  # no real root: p has the sign of c2 everywhere
+        return c2 > 0.0, np.nan
+    if r2 != r2:  # a double root (at 0): the sign of c2 on both sides
+        return c2 > 0.0, np.nan
+    lo = min(r1, r2)
+    hi = max(r1, r2)
+    if c2 > 0.0:  # positive outside [lo, hi]
+        if a < lo or a >= hi:
+            return True, np.nan
+        return False, hi
+    # concave: positive on (lo, hi)
+    if lo <= a < hi:
+        return True, np.nan
+    return False, (lo if lo > a else np.nan)
 
 
 @njit(cache=True)
@@ -500,21 +523,24 @@ def _search_envelope(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol,
     On a finite interval ``[a_lo, a_hi]`` the walk starts with the top piece at ``a_lo``
     (:func:`_top_piece`) and goes from breakpoint to breakpoint: the next one is the smallest
     root ``r > a`` of ``h_j - h_k`` (:func:`_real_roots`, as in the pairwise search) at which a
-    piece ``j`` overtakes the top piece ``k`` (the larger root when ``h_j - h_k`` is convex, the
-    smaller when concave, the root of a rising line), and at ``r`` the top piece is chosen again
-    among all pieces (so a piece missed by rounding is caught up at the next breakpoint).  On each
-    segment ``f`` is the top piece, so its minimum over a feasible interval lies at a breakpoint,
-    at the stationary point of a convex top piece inside the segment, at an end of the interval or
-    at a root of a separation constraint: those are the candidates, with ``a = 0``, and all are
-    evaluated exactly (as :func:`_value`), so ``f`` at the returned point is the true value even
-    if a breakpoint were missed (only the minimum could then be higher).  A candidate where the
-    top piece already exceeds the best value is skipped (``f >= h_k``).  A pair whose difference
-    has no root in ``[a, a_hi]`` is skipped by the sign test of :func:`_search_one`.
+    piece ``j`` rises above the top piece ``k`` (:func:`_overtakes`), and ``j`` is the top piece
+    after it.  A piece found above the top piece just right of ``a`` (a tie at ``a`` decided by
+    rounding, several pieces crossing at one point) becomes the top piece in its place, and the
+    scan starts again.  On each segment ``f`` is the top piece, so the minimum of ``f`` over a
+    feasible interval lies at a breakpoint, at the stationary point of a convex top piece inside
+    its segment, at an end of the interval or at a root of a separation constraint: those are the
+    candidates, with ``a = 0``.  All are evaluated exactly (a breakpoint's value is the largest
+    of the pieces' values there, the same terms as :func:`_value`'s), so ``f`` at the returned
+    point is its true value even if the walk missed a breakpoint (only the minimum could then be
+    higher).  A candidate where the top piece already exceeds the best value is skipped (``f >=
+    h_k``), and a pair whose difference has no root in ``[a, a_hi]`` by the sign test of
+    :func:`_search_one`.
 
     Falls back to :func:`_search_one` (same arguments; ``values``, ``h_hi``, ``scale`` are work
     arrays of length K) on an infinite interval, on non-finite coefficients or values, and when
-    the walk passes ``4 K + 8`` breakpoints (an envelope of K quadratics has at most ``4 K - 2``
-    segments; more means it stalls on rounding).  Returns ``(a, f)``.
+    the walk passes ``4 K + 8`` breakpoints or as many changes of the top piece at one point (an
+    envelope of K quadratics has at most ``4 K - 2`` segments: more means it stalls on
+    rounding).  Returns ``(a, f)``.
     """
     K = gamma.shape[0]
     if not a_lo <= a_hi:
@@ -525,14 +551,17 @@ def _search_envelope(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol,
     for k in range(K):
         values[k] = (alpha[k] * a_lo + beta[k]) * a_lo + gamma[k]
         h_hi[k] = (alpha[k] * a_hi + beta[k]) * a_hi + gamma[k]
-        scale[k] = (abs(alpha[k]) * span + abs(beta[k])) * span + abs(gamma[k])
+        scale[k] = _ROOT_MARGIN * ((abs(alpha[k]) * span + abs(beta[k])) * span + abs(gamma[k]))
         if not (abs(values[k]) < np.inf and abs(h_hi[k]) < np.inf and scale[k] < np.inf):
             return _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, values, h_hi, scale)
     best_a, best_f = _fixed_candidates(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol)
+    cap = 4 * K + 8
     a = a_lo
-    top, _ = _top_piece(a, alpha, beta, values, scale)
-    for _step in range(4 * K + 8):
-        # the next breakpoint: the first root r > a at which a piece j rises above the top piece
+    top, _ = _top_piece(a, alpha, beta, values)
+    breakpoints = 0
+    switches = 0
+    while True:
+        # the next breakpoint: the first root r > a at which a piece rises above the top piece
         ak = alpha[top]
         bk = beta[top]
         gk = gamma[top]
@@ -540,26 +569,31 @@ def _search_envelope(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol,
         hk_hi = h_hi[top]
         sk = scale[top]
         r = a_hi
-        found = False
+        after = -1
+        switched = False
         for j in range(K):
             if j == top:
                 continue
             c2 = alpha[j] - ak
             c1 = beta[j] - bk
-            margin = _ROOT_MARGIN * (scale[j] + sk)
+            margin = scale[j] + sk
             if values[j] - hk < -margin and h_hi[j] - hk_hi < -margin:
                 if c2 >= 0.0 or _monotone(c2, c1, a, a_hi, span):
                     continue  # h_j stays below h_top on [a, a_hi]
-            r1, r2 = _real_roots(c2, c1, gamma[j] - gk)
-            if c2 > 0.0:
-                x = max(r1, r2) if r2 == r2 else np.nan  # one root only: a double root, no crossing
-            elif c2 < 0.0:
-                x = min(r1, r2) if r2 == r2 else np.nan
-            else:
-                x = r1 if c1 > 0.0 else np.nan
-            if a < x < r:  # also rejects NaN
+            above, x = _overtakes(c2, c1, gamma[j] - gk, a)
+            if above:
+                top = j
+                switched = True
+                break
+            if x < r:  # also rejects NaN
                 r = x
-                found = True
+                after = j
+        if switched:
+            switches += 1
+            if switches > cap:
+                break
+            continue
+        switches = 0
         # the top piece on [a, r]: its stationary point when convex and inside
         if ak > 0.0:
             x = -bk / (2.0 * ak)
@@ -568,13 +602,20 @@ def _search_envelope(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol,
                 if fx < best_f or (fx == best_f and abs(x) < abs(best_a)):
                     best_f = fx
                     best_a = x
-        if not found:
+        if after < 0:
             return best_a, best_f
+        breakpoints += 1
+        if breakpoints > cap:
+            break
         a = r
+        top = after
+        high = -np.inf
         for k in range(K):
-            values[k] = (alpha[k] * a + beta[k]) * a + gamma[k]
-        top, high = _top_piece(a, alpha, beta, values, scale)
-        # f(r) is the largest value (the same terms as _value's) where r is feasible
+            v = (alpha[k] * a + beta[k]) * a + gamma[k]
+            values[k] = v
+            if v > high:
+                high = v
+        # f(r): the largest value (as in _value) where r is feasible
         if high <= best_f and _feasible(a, a_lo, a_hi, sigma, tau, omega, sep_tol):
             if high < best_f or abs(a) < abs(best_a):
                 best_f = high
