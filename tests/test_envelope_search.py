@@ -199,3 +199,39 @@ def test_the_envelope_path_is_compiled_with_the_small_one():
         R.LineData(big).line_minimum(np.zeros(big.n), np.ones(big.n))
     assert not recorder.buffer
     assert [len(k.overloads) for k in kernels] == before
+
+
+def test_the_order_of_two_pieces_is_never_both_ways():
+    # h_j above h_k just right of a, and h_k above h_j: never both (the walk could not settle)
+    rng = np.random.default_rng(17)
+    for _ in range(20_000):
+        c2, c1, c0 = rng.standard_normal(3) * rng.choice([0.0, 1e-16, 1.0], 3)
+        a = rng.choice([0.0, rng.standard_normal()])
+        above, x = R._overtakes(c2, c1, c0, a)
+        below, y = R._overtakes(-c2, -c1, -c0, a)
+        assert not (above and below)
+        assert above or np.isnan(x) or x > a
+        assert below or np.isnan(y) or y > a
+
+
+def test_a_line_flat_to_rounding_with_ties_at_its_start():
+    # a refinement's step near convergence (numbers of a bank of 4 models): at a = 0 the concave
+    # piece 0 and the convex piece 1 agree to an ulp (1 above) and their slopes to rounding (0's
+    # larger); 1 stays above 0 (their difference has no root) and its minimum near a = 1 is the
+    # line's.  A walk that took 0 on top by its slope missed it and returned a = 0.
+    rng = np.random.default_rng(19)
+    K = 40
+    alpha = np.concatenate([[-4.137089490668435e-07, 1.0382190038394073e-07, 0.0], 1e-7 * rng.standard_normal(K - 3)])
+    beta = np.concatenate([[-2.0764514446190718e-07, -2.0764514536096997e-07, 5.163388184368683e-04],
+                           1e-4 * rng.standard_normal(K - 3)])
+    gamma = np.concatenate([[-1.7730139902066646, -1.7730139902066644, -1.786018509657604],
+                            -3.0 + 0.1 * rng.standard_normal(K - 3)])
+    none = np.zeros(0)
+    args = (alpha, beta, gamma, -0.0, 457.18958757751454, none, none, none, SEP_TOL)
+    a_env, f_env = R._search_envelope(*args, *work(K))
+    a_pair, f_pair = R._search_one(*args, *work(K))
+    assert a_pair == pytest.approx(1.0, abs=1e-3)
+    assert f_pair < gamma[1] - 1e-7
+    assert f_env == pytest.approx(f_pair, rel=1e-15, abs=0.0)
+    assert a_env == pytest.approx(a_pair, abs=1e-3)
+    assert f_env == R._value(a_env, *args[3:5], *args[:3], *args[5:8], SEP_TOL)

@@ -458,9 +458,10 @@ def _search_one(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol, h_lo
 #: Lines with more pieces than this are searched along the upper envelope of the pieces
 #: (:func:`_search_envelope`, about ``K`` root computations per breakpoint of the envelope), lines
 #: with at most this many by every crossing of two pieces (:func:`_search_one`, ``K(K-1)/2``
-#: pairs).  On the lines of a bank of 8 models the walk costs 1.4 us against 2.8 us for 32
-#: pieces, 1.7 against 7.8 for 64 and 4.3 against 285 for 280; at 16 pieces or fewer both take
-#: about 1.2 us, and the built-in scenarios (at most 30 pieces) keep the pairwise search.  A
+#: pairs).  On the lines of a bank of 8 models the walk costs 1.3 us against 2.7 us for 32
+#: pieces, 1.6 against 7.6 for 64 and 4.3 against 200 to 285 for 280; at 16 pieces or fewer
+#: both take 1.1 to 1.5 us, and the built-in scenarios (at most 30 pieces) keep the pairwise
+#: search.  A
 #: compile-time constant of the kernels (changing it needs a recompilation).
 ENVELOPE_MIN_PIECES = 32
 
@@ -526,10 +527,11 @@ def _search_envelope(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol,
     piece ``j`` rises above the top piece ``k`` (:func:`_overtakes`), and ``j`` is the top piece
     after it.  A piece found above the top piece just right of ``a`` (a tie at ``a`` decided by
     rounding, several pieces crossing at one point) becomes the top piece in its place, and the
-    scan starts again.  On each segment ``f`` is the top piece, so the minimum of ``f`` over a
-    feasible interval lies at a breakpoint, at the stationary point of a convex top piece inside
-    its segment, at an end of the interval or at a root of a separation constraint: those are the
-    candidates, with ``a = 0``.  All are evaluated exactly (a breakpoint's value is the largest
+    scan is repeated with it; a replaced piece does not return at the same point.  On each
+    segment ``f`` is the top piece, so the minimum of ``f`` over a feasible interval lies at a
+    breakpoint, at the stationary point of a convex top piece inside its segment, at an end of
+    the interval or at a root of a separation constraint: those are the candidates, with
+    ``a = 0``.  All are evaluated exactly (a breakpoint's value is the largest
     of the pieces' values there, the same terms as :func:`_value`'s), so ``f`` at the returned
     point is its true value even if the walk missed a breakpoint (only the minimum could then be
     higher).  A candidate where the top piece already exceeds the best value is skipped (``f >=
@@ -538,9 +540,9 @@ def _search_envelope(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol,
 
     Falls back to :func:`_search_one` (same arguments; ``values``, ``h_hi``, ``scale`` are work
     arrays of length K) on an infinite interval, on non-finite coefficients or values, and when
-    the walk passes ``4 K + 8`` breakpoints or as many changes of the top piece at one point (an
-    envelope of K quadratics has at most ``4 K - 2`` segments: more means it stalls on
-    rounding).  Returns ``(a, f)``.
+    the walk passes ``4 K + 8`` breakpoints or repeats a scan as often at one point (an envelope
+    of K quadratics has at most ``4 K - 2`` segments: more means it stalls on rounding).
+    Returns ``(a, f)``.
     """
     K = gamma.shape[0]
     if not a_lo <= a_hi:
@@ -558,6 +560,7 @@ def _search_envelope(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol,
     cap = 4 * K + 8
     a = a_lo
     top, _ = _top_piece(a, alpha, beta, values)
+    left = np.full(K, -1, dtype=np.int64)  # the breakpoint at which a piece was replaced on top
     breakpoints = 0
     switches = 0
     while True:
@@ -581,10 +584,22 @@ def _search_envelope(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol,
                 if c2 >= 0.0 or _monotone(c2, c1, a, a_hi, span):
                     continue  # h_j stays below h_top on [a, a_hi]
             above, x = _overtakes(c2, c1, gamma[j] - gk, a)
-            if above:
+            if above and left[j] != breakpoints:
+                # j is on top: it replaces the top piece for the rest of this scan (the pieces
+                # before j are compared with it in the next one), and the replaced piece does not
+                # come back at this point (rounding cannot make the replacements cycle)
+                left[top] = breakpoints
                 top = j
+                ak = alpha[top]
+                bk = beta[top]
+                gk = gamma[top]
+                hk = values[top]
+                hk_hi = h_hi[top]
+                sk = scale[top]
+                r = a_hi
+                after = -1
                 switched = True
-                break
+                continue
             if x < r:  # also rejects NaN
                 r = x
                 after = j
