@@ -6,13 +6,16 @@ exact, on lines with many pieces; its value is always the true value at its poin
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 from numba.core.event import install_recorder
 
-from afdmpc.solvers import randomization as R
+from afdmpc.solvers import randomization
 from afdmpc.solvers.problem import DiscriminationProblem
 
+R: Any = randomization  # the compiled kernels (numba's dispatchers take any arguments)
 SEP_TOL = R.SEPARATION_TOL
 
 
