@@ -67,7 +67,8 @@ from .settings import (
 )
 from .simulation import simulate
 from .solvers.branch_bound import BranchBoundResult, BranchBoundSettings, branch_and_bound
-from .solvers.discrimination_solver import solve_discrimination
+from .solvers.discrimination_solver import WorkingSetMemory, solve_discrimination
+from .solvers.multistart import MultiStartResult, multi_start
 from .solvers.problem import (
     DiscriminationProblem,
     DiscriminationResult,
@@ -99,6 +100,9 @@ __all__ = [
     "ambiguity",
     "ball_constrained_lsq",
     "branch_and_bound",
+    "multi_start",
+    "MultiStartResult",
+    "WorkingSetMemory",
     "BranchBoundMode",
     "BranchBoundResult",
     "BranchBoundSettings",
