@@ -489,6 +489,7 @@ class Diagnoser:
             self._declared, self._since = s.initial_mode, -1
         self._S = np.zeros((N, N))
         np.fill_diagonal(self._S, self.threshold)
+        self._llr = np.empty((N, N))  # scratch of _correct
         self._stat = np.zeros(N)
         # noise estimate: ring buffer of |z| of the selected mode
         self._absz = np.empty((s.noise_window, self._n_out) if self._block else s.noise_window)
@@ -618,9 +619,13 @@ class Diagnoser:
         return q
 
     def _errors(self, ident: Identification, y: float, u: float) -> NDArray[np.float64] | None:
-        errors = [y - float(model.C @ x_hat) - model.D * u
-                  for model, x_hat in zip(ident.models, ident.x_hats, strict=True)]
-        return np.array(errors) if all(math.isfinite(e) for e in errors) else None
+        errors = np.empty(self._N)
+        for n, (model, x_hat) in enumerate(zip(ident.models, ident.x_hats, strict=True)):
+            e = y - float(model.C @ x_hat) - model.D * u
+            if not math.isfinite(e):
+                return None
+            errors[n] = e
+        return errors
 
     def _predict(self) -> None:
         """The Markov prior step ``p <- Pi' p`` (a new array: results share the old one)."""
@@ -633,20 +638,24 @@ class Diagnoser:
     def _correct(self, loglik: NDArray[np.float64]) -> None:
         """Bayes' rule for the probabilities; the CUSUM recursions and the decision."""
         weights = np.exp(loglik - loglik.max())
-        p = self._p * weights
+        p = self._p * weights  # a new array: results share the old one
         total = p.sum()
         if total > 0.0 and math.isfinite(total):
-            self._p = p / total
+            p /= total
+            self._p = p
         if self._N < 2:
             return
-        # S is kept in [0, h] (h on its diagonal, so that a row's minimum is over the rivals)
-        llr = loglik[:, None] - loglik[None, :]
+        # S is kept in [0, h] (h on its diagonal, so that a row's minimum is over the rivals);
+        # in place, in a buffer of this diagnoser (a few calls fewer than np.clip and a new array)
+        llr = self._llr
+        np.subtract.outer(loglik, loglik, out=llr)
         np.minimum(llr, self._cap, out=llr)
         S = self._S
         S += llr
-        np.clip(S, 0.0, self.threshold, out=S)
+        np.maximum(S, 0.0, out=S)
+        np.minimum(S, self.threshold, out=S)
         stat = S.min(axis=1)
-        candidate = int(np.argmax(stat))
+        candidate = int(stat.argmax())
         if stat[candidate] >= self.threshold and candidate != self._declared:
             self._declared, self._since = candidate, self._sample
         self._stat = stat
