@@ -136,6 +136,7 @@ __all__ = [
     "DiagnosisTrace",
     "prediction_variance",
     "cusum_threshold",
+    "misfit_variance",
     "diagnose",
 ]
 
@@ -146,6 +147,8 @@ _MEDIAN_ABS_NORMAL = 0.6744897501960817
 _OUTLIER_Z = 5.0
 #: Measurements beyond this magnitude are glitches, treated as missing (as the controller does).
 _Y_LIMIT = 1e100
+#: The misfit odds are kept below this (a posterior of 1 - 1e-12): finite whatever the data.
+_ODDS_LIMIT = 1e12
 
 
 # ---------------------------------------------------------------------- settings
@@ -268,6 +271,31 @@ def cusum_threshold(n_modes: int, false_alarm_mtbf: float) -> float:
     return math.log((n_modes - 1) * float(false_alarm_mtbf))
 
 
+def misfit_variance(change_prior: float, window: int, n_outputs: int = 1) -> float:
+    r"""The variance ratio ``v > 1`` of the misfit test's alternative (module docstring).
+
+    The root of :math:`\tfrac{p}{2}(v - 1 - \log v)\, T_b = \log\bigl((1 - q) / q\bigr)`: the
+    increase of the declared mode's error variance whose expected evidence (the Kullback-Leibler
+    divergence of :math:`\mathcal N(0, v I_p)` from :math:`\mathcal N(0, I_p)`, per sample) over
+    one identification window of ``T_b`` samples takes the posterior of a change from its prior
+    ``q`` (``change_prior``) to even odds.
+    """
+    q = float(change_prior)
+    target = 2.0 * math.log((1.0 - q) / q) / (float(window) * int(n_outputs))
+    if not target > 0.0:  # q >= 1/2: any increase is worth a look; the test's weakest alternative
+        return 1.0 + 1e-6
+    lo, hi = 1.0, 2.0
+    while hi - 1.0 - math.log(hi) < target:
+        hi *= 2.0
+    for _ in range(100):  # bisection: v - 1 - log v is increasing for v > 1
+        mid = 0.5 * (lo + hi)
+        if mid - 1.0 - math.log(mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
 # ---------------------------------------------------------------------- the prediction variance
 def prediction_variance(model: LTIModel, window: int, observed: ArrayLike | None = None) -> float:
     r"""``q`` with :math:`\operatorname{Var} e(t) = \sigma^2 q` for the one-step prediction error.
@@ -385,6 +413,10 @@ class Diagnosis:
         evidence); with ``p`` outputs the whitened ``L_n^{-1} e_n`` (``L_n L_n' = Sigma_n``).
     updated
         True when this sample entered the probabilities and statistics.
+    misfit
+        Posterior probability that the declared mode has stopped explaining the data since it
+        was declared (the one-sided test on its own standardised errors, :func:`misfit_variance`
+        and the module docstring); 0 while undecided or for a bank of one mode.
     """
 
     sample: int
@@ -397,6 +429,7 @@ class Diagnosis:
     prediction_errors: NDArray[np.float64]
     scaled_errors: NDArray[np.float64]
     updated: bool
+    misfit: float = 0.0
 
     @property
     def N(self) -> int:
@@ -459,6 +492,11 @@ class Diagnoser:
         q = settings.change_prior
         self._stay = 1.0 - q
         self._move = q / (N - 1) if N > 1 else 0.0
+        self._misfit_v = misfit_variance(q, window, self._n_out)
+        self._misfit_gain = 0.5 * (1.0 - 1.0 / self._misfit_v)
+        self._misfit_offset = 0.5 * self._n_out * math.log(self._misfit_v)
+        # one sample's evidence is capped like the CUSUM's (and finite for a bank of one mode)
+        self._misfit_cap = min(self._cap, 2.0 * math.log(_ODDS_LIMIT))
         self._nan = _frozen(np.full(N, math.nan))
         self._vicinities = tuple(n for n, mode in enumerate(bank.modes) if mode.is_vicinity)
         self._gap_cache: dict[tuple[int, int, bytes], float] = {}
@@ -491,6 +529,9 @@ class Diagnoser:
         np.fill_diagonal(self._S, self.threshold)
         self._llr = np.empty((N, N))  # scratch of _correct
         self._stat = np.zeros(N)
+        self._misfit_odds = 0.0  # Shiryaev's odds that the declared mode stopped fitting
+        self._misfit = 0.0
+        self._misfit_mode = self._declared
         # noise estimate: ring buffer of |z| of the selected mode
         self._absz = np.empty((s.noise_window, self._n_out) if self._block else s.noise_window)
         self._n_absz = 0
@@ -568,6 +609,9 @@ class Diagnoser:
             loglik = -0.5 * z * z - np.log(scale)
         else:
             loglik = -0.5 * (dof + 1.0) * np.log1p(z * z / dof) - np.log(scale)
+        if self._declared is not None:
+            z_d = float(z[self._declared])
+            self._misfit_evidence(z_d * z_d)
         self._correct(loglik)
         return self._result(errors, z, True)
 
@@ -628,12 +672,27 @@ class Diagnoser:
         return errors
 
     def _predict(self) -> None:
-        """The Markov prior step ``p <- Pi' p`` (a new array: results share the old one)."""
+        """The Markov prior step ``p <- Pi' p`` (a new array: results share the old one), and
+        the prior step of the misfit odds."""
         if self._N > 1:
             p = self._p * (self._stay - self._move)
             p += self._move  # sum(p) = 1 before the step
             p /= p.sum()
             self._p = p
+        if self._declared is not None:
+            q = self.settings.change_prior
+            odds = (self._misfit_odds + q) / (1.0 - q)
+            self._misfit_odds = odds if odds < _ODDS_LIMIT else _ODDS_LIMIT
+            self._misfit = self._misfit_odds / (1.0 + self._misfit_odds)
+
+    def _misfit_evidence(self, energy: float) -> None:
+        """Shiryaev's update of the misfit odds with ``||z_d||^2`` of the declared mode ``d``."""
+        if self._declared is None or not math.isfinite(energy):
+            return
+        llr = self._misfit_gain * energy - self._misfit_offset
+        odds = self._misfit_odds * math.exp(llr if llr < self._misfit_cap else self._misfit_cap)
+        self._misfit_odds = odds if odds < _ODDS_LIMIT else _ODDS_LIMIT
+        self._misfit = self._misfit_odds / (1.0 + self._misfit_odds)
 
     def _correct(self, loglik: NDArray[np.float64]) -> None:
         """Bayes' rule for the probabilities; the CUSUM recursions and the decision."""
@@ -658,6 +717,7 @@ class Diagnoser:
         candidate = int(stat.argmax())
         if stat[candidate] >= self.threshold and candidate != self._declared:
             self._declared, self._since = candidate, self._sample
+            self._misfit_odds = self._misfit = 0.0  # a new declaration: its own test starts
         self._stat = stat
 
     def _record_noise(self, absz: float | NDArray[np.float64]) -> None:
@@ -804,6 +864,9 @@ class Diagnoser:
                 loglik[n] = -0.5 * distance - 0.5 * log_det
             else:
                 loglik[n] = -0.5 * (dof + p) * math.log1p(distance / dof) - 0.5 * log_det
+        if self._declared is not None:
+            w_d = whitened[self._declared]
+            self._misfit_evidence(float(w_d @ w_d))
         self._correct(loglik)
         return self._result(errors, whitened, True)
 
@@ -831,12 +894,14 @@ class Diagnoser:
                 sample=self._sample, probabilities=self._p, declared=self._declared,
                 declared_since=self._since, noise_sigma=_frozen(levels), statistics=self._stat,
                 threshold=self.threshold, prediction_errors=errors, scaled_errors=z, updated=updated,
+                misfit=self._misfit,
             )
         sigma, _ = self._noise_level()
         return Diagnosis(
             sample=self._sample, probabilities=self._p, declared=self._declared,
             declared_since=self._since, noise_sigma=sigma, statistics=self._stat,
             threshold=self.threshold, prediction_errors=errors, scaled_errors=z, updated=updated,
+            misfit=self._misfit,
         )
 
     def current(self) -> Diagnosis:

@@ -75,7 +75,7 @@ from numpy.typing import NDArray
 from .diagnosis import Diagnosis
 from .errors import SettingsError
 
-__all__ = ["evidence_deficit", "ambiguity", "pair_plausibility", "excitation_weight", "ExcitationScheduler",
+__all__ = ["evidence_deficit", "ambiguity", "misfit", "pair_plausibility", "excitation_weight", "ExcitationScheduler",
            "WEIGHT_CUTOFF", "PAIR_CUTOFF"]
 
 #: Weights below this share of ``rho_max`` are zero (the plain QP's answer is then (13)'s).
@@ -114,6 +114,15 @@ def ambiguity(diagnosis: Diagnosis) -> float:
     return min(1.0, max(0.0, (1.0 - float(p.max())) / (1.0 - 1.0 / N)))
 
 
+def misfit(diagnosis: Diagnosis) -> float:
+    """``M`` in ``[0, 1]``: the posterior probability that the declared mode stopped explaining the
+    data (:attr:`afdmpc.diagnosis.Diagnosis.misfit`); 0 while undecided, 1 when not finite."""
+    value = float(getattr(diagnosis, "misfit", 0.0))
+    if not math.isfinite(value):
+        return 1.0
+    return min(1.0, max(0.0, value))
+
+
 def pair_plausibility(diagnosis: Diagnosis) -> NDArray[np.float64]:
     """``p_m p_n`` of every pair ``(m, n)``, ``m < n`` in the order of
     :func:`afdmpc.discrimination.pairs`, divided by the largest (all ones when not finite)."""
@@ -146,7 +155,7 @@ def excitation_weight(
     premium_weight: float | None = None,
     cutoff: float = WEIGHT_CUTOFF,
 ) -> float:
-    """The weight ``rho_J`` of (13) for the next step: ``rho_max * max(A, D)``, within the budget.
+    """The weight ``rho_J`` of (13) for the next step: ``rho_max * max(A, D, M)``, within the budget.
 
     Parameters
     ----------
@@ -173,7 +182,7 @@ def excitation_weight(
     if isinstance(rho_max, bool) or not isinstance(rho_max, (int, float)) or not (
             math.isfinite(rho_max) and rho_max >= 0.0):
         raise SettingsError(f"must be a finite number >= 0, got {rho_max!r}", field="rho_max")
-    share = min(1.0, max(ambiguity(diagnosis), evidence_deficit(diagnosis)))
+    share = min(1.0, max(ambiguity(diagnosis), evidence_deficit(diagnosis), misfit(diagnosis)))
     if share < cutoff:
         return 0.0
     rho = float(rho_max) * share
