@@ -167,6 +167,42 @@ def test_noiseless_switch_is_detected_within_a_window():
     assert all(d.declared == 1 for d in results[switched[0]:])
 
 
+def test_misfit_variance_solves_its_equation():
+    from afdmpc.diagnosis import misfit_variance
+
+    for q, window, outputs in [(1e-3, 10, 1), (0.05, 10, 1), (1e-3, 20, 2), (1e-6, 5, 1)]:
+        v = misfit_variance(q, window, outputs)
+        assert v > 1.0
+        assert 0.5 * outputs * (v - 1.0 - math.log(v)) * window == pytest.approx(math.log((1 - q) / q), rel=1e-9)
+    # a likelier change, a longer window or more outputs: a smaller increase is worth a look
+    assert misfit_variance(1e-2, 10) < misfit_variance(1e-3, 10)
+    assert misfit_variance(1e-3, 20) < misfit_variance(1e-3, 10)
+    assert misfit_variance(1e-3, 10, 2) < misfit_variance(1e-3, 10)
+
+
+def test_misfit_rises_when_the_declared_mode_stops_explaining_the_data():
+    outside = afdmpc.pitch_actuator(0.2, 25.0, TS, name="outside")  # in no mode of the bank
+    square = lambda k: 1.0 if (k // 15) % 2 == 0 else 0.5  # noqa: E731 - a reference that excites
+    rows = closed_loop(lambda k: NORMAL if k < 60 else outside, 90, sigma=0.005, seed=3, reference=square)
+    results = run_diagnoser(rows, DiagnosisSettings(noise_sigma=0.005))
+    before = [d.misfit for d in results[20:60]]
+    assert all(d.declared == 0 for d in results[20:60])
+    assert np.median(before) < 0.05 and max(before) < 0.5
+    assert max(d.misfit for d in results[60:75]) > 0.5
+    assert all(0.0 <= d.misfit <= 1.0 for d in results)
+
+
+def test_misfit_restarts_with_a_new_declaration():
+    rows = closed_loop(lambda k: NORMAL if k < 40 else FAULT, 70, sigma=0.005, seed=1)
+    results = run_diagnoser(rows, DiagnosisSettings(noise_sigma=0.005))
+    new = [k for k in range(1, len(results)) if results[k].declared != results[k - 1].declared]
+    assert new
+    for k in new:
+        assert results[k].misfit == 0.0
+    undecided = Diagnoser(BANK, window=10).current()
+    assert undecided.declared is None and undecided.misfit == 0.0
+
+
 def test_online_noise_estimate_converges():
     sigma = 0.01
     rng = np.random.default_rng(5)

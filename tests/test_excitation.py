@@ -22,14 +22,15 @@ from afdmpc.problems import discrimination_problem
 from afdmpc.settings import ControllerSettings
 
 
-def _diagnosis(p, declared=None, stat=None, threshold=5.0):
+def _diagnosis(p, declared=None, stat=None, threshold=5.0, misfit=0.0):
     from afdmpc.diagnosis import Diagnosis
 
     p = np.asarray(p, dtype=float)
     nan = np.full(p.shape, np.nan)
     return Diagnosis(sample=0, probabilities=p, declared=declared, declared_since=None, noise_sigma=0.01,
                      statistics=np.zeros(p.shape) if stat is None else np.asarray(stat, dtype=float),
-                     threshold=threshold, prediction_errors=nan, scaled_errors=nan, updated=True)
+                     threshold=threshold, prediction_errors=nan, scaled_errors=nan, updated=True,
+                     misfit=misfit)
 
 
 def test_schedule_is_zero_for_a_certain_mode_and_full_at_full_ambiguity():
@@ -43,6 +44,17 @@ def test_schedule_is_zero_for_a_certain_mode_and_full_at_full_ambiguity():
     assert excitation_weight(doubted, 2.0) == pytest.approx(1.0)
     spread = _diagnosis([0.7, 0.3], declared=0, stat=[5.0, 0.0])
     assert excitation_weight(spread, 2.0) == pytest.approx(2.0 * 0.3 / 0.5)
+
+
+def test_a_declared_mode_that_stops_fitting_excites_before_a_rival_fits_better():
+    from afdmpc.excitation import misfit
+
+    # certain probabilities and full CUSUM evidence, but the declared mode's own errors have grown
+    doubted = _diagnosis([0.999, 0.001], declared=0, stat=[5.0, 0.0], misfit=0.6)
+    assert misfit(doubted) == 0.6
+    assert excitation_weight(doubted, 2.0) == pytest.approx(1.2)
+    assert excitation_weight(_diagnosis([0.999, 0.001], declared=0, stat=[5.0, 0.0], misfit=0.004), 2.0) == 0.0
+    assert misfit(_diagnosis([0.5, 0.5], misfit=float("nan"))) == 1.0
 
 
 def test_budget_uses_the_curvature_of_the_premium_measured_at_its_own_weight():
