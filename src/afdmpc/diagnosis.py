@@ -73,6 +73,33 @@ exceed those for a smaller one by at most the difference of the thresholds, so e
 which a mode qualifies under the larger threshold qualifies it under the smaller one too, and a
 stricter target never gives more false alarms on the same data.
 
+**Misfit** (Shiryaev's Bayesian test; Basseville and Nikiforov, chapter 2, Bayes-type
+algorithms). The CUSUM compares the modes with one another: it moves only when a rival explains
+the new samples *better*. Right after a switch the rivals' fits still hold samples from before
+it (their windows are spoilt for up to ``T_b`` samples), while the declared mode's own errors
+already show that it no longer fits. A second test reads those directly: under the declared mode
+``d`` its standardised error :math:`z_d(t)` (``scaled_errors``) is about
+:math:`\mathcal N(0, I_p)`; the alternative is a variance grown by a factor :math:`v > 1`, with the log-likelihood
+ratio :math:`\tfrac12 (1 - 1/v) \|z_d\|^2 - \tfrac p2 \log v` (capped at ``h / min_evidence`` as
+the CUSUM's). With the same geometric prior ``q`` of a change per sample as the probabilities,
+Shiryaev's posterior odds of a change since ``d`` was declared follow
+
+.. math::
+
+    R(t) = \frac{R(t-1) + q}{1 - q}\, \Lambda_d(t), \qquad
+    \mathrm{misfit}(t) = \frac{R(t)}{1 + R(t)},
+
+restarted at 0 at every new declaration (a missing sample takes the prior step only).  The
+alternative is not tuned: ``v`` (:func:`misfit_variance`) is the variance increase whose expected
+evidence, the Kullback-Leibler divergence :math:`\tfrac p2 (v - 1 - \log v)` per sample, over one
+identification window of ``T_b`` samples takes the posterior from its prior ``q`` to even odds,
+:math:`\tfrac p2 (v - 1 - \log v)\, T_b = \log((1 - q)/q)` (``v = 3.69`` for ``q = 1e-3``,
+``T_b = 10``, one output): the smallest misfit that the test finds within the time the bank's
+own test needs to see a switch.  The misfit enters no decision (it cannot raise a false alarm);
+the excitation schedule (:mod:`afdmpc.excitation`) reads it.  While the noise level is estimated
+the errors are Student-t rather than Gaussian; the test uses the Gaussian ratio (the difference
+vanishes as the estimate firms up).
+
 **Noise level.** Given, or estimated online as :math:`\hat\sigma = \mathrm{median}|z| / 0.6745`
 over the last ``noise_window`` standardised errors :math:`z = e_s(t) / \sqrt{q_s}` of the
 *selected* mode ``s`` of (3) (whose choice does not depend on :math:`\hat\sigma`, so the estimate
@@ -110,7 +137,8 @@ entry on some output brings no evidence (the fits of the next windows use its ot
 Timing and cost: :meth:`Diagnoser.update` takes the fit computed at sample ``t`` and the output
 ``y(t)`` measured after it (and ``u(t)`` when a mode has a direct feedthrough ``D``); in a
 control loop that is the previous step's fit and the measurement the current step receives.
-An update costs a few small array operations (``O(N^2)``); the memory is fixed at construction
+An update costs a few small array operations (``O(N^2)``, in place where no result shares
+the array); the memory is fixed at construction
 (``O(N^2 + noise_window)``).
 """
 

@@ -23,7 +23,14 @@ Derivation
   (:func:`evidence_deficit`): the share of the CUSUM threshold the declared mode ``d`` lacks
   against its closest rival (1 while undecided).  It rises as soon as a rival gathers evidence
   against the declared mode, i.e. when the declared mode's prediction errors grow next to a
-  rival's.
+  rival's;
+- the *misfit* of the declared mode, :math:`M \in [0, 1]` (:func:`misfit`): the posterior
+  probability, from Shiryaev's test on the declared mode's own standardised prediction errors
+  (:attr:`afdmpc.diagnosis.Diagnosis.misfit`), that it has stopped explaining the data, whether
+  or not a rival explains them better yet.  Right after a switch the rivals' fits still hold
+  samples from before it, so ``A`` and ``D`` can even move the wrong way for up to ``T_b``
+  samples; ``M`` does not need a rival, and it is the only term that sees a plant outside the
+  bank that no rival explains better.
 
 *What a step of excitation buys.*  Around the plain input ``u_0``, the weight ``rho`` moves the
 optimum of (13) by ``O(rho)`` along the gradient of the separation, so the expected evidence of
@@ -35,11 +42,14 @@ by about ``p I``; with a loss ``lambda`` per sample spent on a wrong mode, the v
 is ``lambda a rho (1 - p_max)`` for small ambiguity, and maximising
 ``lambda a rho (1 - p_max) - c rho^2`` gives ``rho = lambda a (1 - p_max) / (2 c)``: linear in the
 ambiguity.  The decision's deficit enters the same way (a deficit ``D`` is ``D h`` nats of
-evidence still to gather before the decision is made).  So
+evidence still to gather before the decision is made), and so does the misfit (the same
+posterior probability of a wrong mode as ``1 - p_max``, against "some other model" rather than
+the bank's rivals).  The terms are three readings of one quantity, the probability that the
+declared mode is wrong, so the schedule takes the largest, not their sum:
 
 .. math::
 
-    \rho_J(t) = \rho_{\max}\, \min\bigl(1,\ \max(A(t), D(t))\bigr),
+    \rho_J(t) = \rho_{\max}\, \min\bigl(1,\ \max(A(t), D(t), M(t))\bigr),
     \qquad \rho_{\max} = \frac{\lambda a}{2 c},
 
 ``rho_max`` the weight at full ambiguity (``a`` and ``c`` depend on the operating point and are
