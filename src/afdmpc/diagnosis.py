@@ -97,8 +97,10 @@ identification window of ``T_b`` samples takes the posterior from its prior ``q`
 ``T_b = 10``, one output): the smallest misfit that the test finds within the time the bank's
 own test needs to see a switch.  The misfit enters no decision (it cannot raise a false alarm);
 the excitation schedule (:mod:`afdmpc.excitation`) reads it.  While the noise level is estimated
-the errors are Student-t rather than Gaussian; the test uses the Gaussian ratio (the difference
-vanishes as the estimate firms up).
+the ratio is that of the Student-t predictive densities with scales 1 and ``v`` (``nu`` degrees of
+freedom, as the probabilities'), :math:`\tfrac{\nu + p}{2} \bigl(\log(1 + \|z_d\|^2/\nu) - \log(1 +
+\|z_d\|^2 / (v \nu))\bigr) - \tfrac p2 \log v`: the heavier tails of a young estimate do not read
+as a misfit.
 
 **Noise level.** Given, or estimated online as :math:`\hat\sigma = \mathrm{median}|z| / 0.6745`
 over the last ``noise_window`` standardised errors :math:`z = e_s(t) / \sqrt{q_s}` of the
@@ -639,7 +641,7 @@ class Diagnoser:
             loglik = -0.5 * (dof + 1.0) * np.log1p(z * z / dof) - np.log(scale)
         if self._declared is not None:
             z_d = float(z[self._declared])
-            self._misfit_evidence(z_d * z_d)
+            self._misfit_evidence(z_d * z_d, dof)
         self._correct(loglik)
         return self._result(errors, z, True)
 
@@ -713,11 +715,16 @@ class Diagnoser:
             self._misfit_odds = odds if odds < _ODDS_LIMIT else _ODDS_LIMIT
             self._misfit = self._misfit_odds / (1.0 + self._misfit_odds)
 
-    def _misfit_evidence(self, energy: float) -> None:
-        """Shiryaev's update of the misfit odds with ``||z_d||^2`` of the declared mode ``d``."""
+    def _misfit_evidence(self, energy: float, dof: float | None) -> None:
+        """Shiryaev's update of the misfit odds with ``||z_d||^2`` of the declared mode ``d``
+        (Student-t ratio with ``dof`` degrees of freedom while the noise level is estimated)."""
         if self._declared is None or not math.isfinite(energy):
             return
-        llr = self._misfit_gain * energy - self._misfit_offset
+        if dof is None:
+            llr = self._misfit_gain * energy - self._misfit_offset
+        else:
+            half = 0.5 * (dof + self._n_out)
+            llr = half * (math.log1p(energy / dof) - math.log1p(energy / (self._misfit_v * dof))) - self._misfit_offset
         odds = self._misfit_odds * math.exp(llr if llr < self._misfit_cap else self._misfit_cap)
         self._misfit_odds = odds if odds < _ODDS_LIMIT else _ODDS_LIMIT
         self._misfit = self._misfit_odds / (1.0 + self._misfit_odds)
@@ -894,7 +901,7 @@ class Diagnoser:
                 loglik[n] = -0.5 * (dof + p) * math.log1p(distance / dof) - 0.5 * log_det
         if self._declared is not None:
             w_d = whitened[self._declared]
-            self._misfit_evidence(float(w_d @ w_d))
+            self._misfit_evidence(float(w_d @ w_d), dof)
         self._correct(loglik)
         return self._result(errors, whitened, True)
 
