@@ -73,6 +73,35 @@ exceed those for a smaller one by at most the difference of the thresholds, so e
 which a mode qualifies under the larger threshold qualifies it under the smaller one too, and a
 stricter target never gives more false alarms on the same data.
 
+**Misfit** (Shiryaev's Bayesian test; Basseville and Nikiforov, chapter 2, Bayes-type
+algorithms). The CUSUM compares the modes with one another: it moves only when a rival explains
+the new samples *better*. Right after a switch the rivals' fits still hold samples from before
+it (their windows are spoilt for up to ``T_b`` samples), while the declared mode's own errors
+already show that it no longer fits. A second test reads those directly: under the declared mode
+``d`` its standardised error :math:`z_d(t)` (``scaled_errors``) is about
+:math:`\mathcal N(0, I_p)`; the alternative is a variance grown by a factor :math:`v > 1`, with the log-likelihood
+ratio :math:`\tfrac12 (1 - 1/v) \|z_d\|^2 - \tfrac p2 \log v` (capped at ``h / min_evidence`` as
+the CUSUM's). With the same geometric prior ``q`` of a change per sample as the probabilities,
+Shiryaev's posterior odds of a change since ``d`` was declared follow
+
+.. math::
+
+    R(t) = \frac{R(t-1) + q}{1 - q}\, \Lambda_d(t), \qquad
+    \mathrm{misfit}(t) = \frac{R(t)}{1 + R(t)},
+
+restarted at 0 at every new declaration (a missing sample takes the prior step only).  The
+alternative is not tuned: ``v`` (:func:`misfit_variance`) is the variance increase whose expected
+evidence, the Kullback-Leibler divergence :math:`\tfrac p2 (v - 1 - \log v)` per sample, over one
+identification window of ``T_b`` samples takes the posterior from its prior ``q`` to even odds,
+:math:`\tfrac p2 (v - 1 - \log v)\, T_b = \log((1 - q)/q)` (``v = 3.69`` for ``q = 1e-3``,
+``T_b = 10``, one output): the smallest misfit that the test finds within the time the bank's
+own test needs to see a switch.  The misfit enters no decision (it cannot raise a false alarm);
+the excitation schedule (:mod:`afdmpc.excitation`) reads it.  While the noise level is estimated
+the ratio is that of the Student-t predictive densities with scales 1 and ``v`` (``nu`` degrees of
+freedom, as the probabilities'), :math:`\tfrac{\nu + p}{2} \bigl(\log(1 + \|z_d\|^2/\nu) - \log(1 +
+\|z_d\|^2 / (v \nu))\bigr) - \tfrac p2 \log v`: the heavier tails of a young estimate do not read
+as a misfit.
+
 **Noise level.** Given, or estimated online as :math:`\hat\sigma = \mathrm{median}|z| / 0.6745`
 over the last ``noise_window`` standardised errors :math:`z = e_s(t) / \sqrt{q_s}` of the
 *selected* mode ``s`` of (3) (whose choice does not depend on :math:`\hat\sigma`, so the estimate
@@ -110,7 +139,8 @@ entry on some output brings no evidence (the fits of the next windows use its ot
 Timing and cost: :meth:`Diagnoser.update` takes the fit computed at sample ``t`` and the output
 ``y(t)`` measured after it (and ``u(t)`` when a mode has a direct feedthrough ``D``); in a
 control loop that is the previous step's fit and the measurement the current step receives.
-An update costs a few small array operations (``O(N^2)``); the memory is fixed at construction
+An update costs a few small array operations (``O(N^2)``, in place where no result shares
+the array); the memory is fixed at construction
 (``O(N^2 + noise_window)``).
 """
 
@@ -136,6 +166,7 @@ __all__ = [
     "DiagnosisTrace",
     "prediction_variance",
     "cusum_threshold",
+    "misfit_variance",
     "diagnose",
 ]
 
@@ -146,6 +177,8 @@ _MEDIAN_ABS_NORMAL = 0.6744897501960817
 _OUTLIER_Z = 5.0
 #: Measurements beyond this magnitude are glitches, treated as missing (as the controller does).
 _Y_LIMIT = 1e100
+#: The misfit odds are kept below this (a posterior of 1 - 1e-12): finite whatever the data.
+_ODDS_LIMIT = 1e12
 
 
 # ---------------------------------------------------------------------- settings
@@ -268,6 +301,31 @@ def cusum_threshold(n_modes: int, false_alarm_mtbf: float) -> float:
     return math.log((n_modes - 1) * float(false_alarm_mtbf))
 
 
+def misfit_variance(change_prior: float, window: int, n_outputs: int = 1) -> float:
+    r"""The variance ratio ``v > 1`` of the misfit test's alternative (module docstring).
+
+    The root of :math:`\tfrac{p}{2}(v - 1 - \log v)\, T_b = \log\bigl((1 - q) / q\bigr)`: the
+    increase of the declared mode's error variance whose expected evidence (the Kullback-Leibler
+    divergence of :math:`\mathcal N(0, v I_p)` from :math:`\mathcal N(0, I_p)`, per sample) over
+    one identification window of ``T_b`` samples takes the posterior of a change from its prior
+    ``q`` (``change_prior``) to even odds.
+    """
+    q = float(change_prior)
+    target = 2.0 * math.log((1.0 - q) / q) / (float(window) * int(n_outputs))
+    if not target > 0.0:  # q >= 1/2: any increase is worth a look; the test's weakest alternative
+        return 1.0 + 1e-6
+    lo, hi = 1.0, 2.0
+    while hi - 1.0 - math.log(hi) < target:
+        hi *= 2.0
+    for _ in range(100):  # bisection: v - 1 - log v is increasing for v > 1
+        mid = 0.5 * (lo + hi)
+        if mid - 1.0 - math.log(mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
 # ---------------------------------------------------------------------- the prediction variance
 def prediction_variance(model: LTIModel, window: int, observed: ArrayLike | None = None) -> float:
     r"""``q`` with :math:`\operatorname{Var} e(t) = \sigma^2 q` for the one-step prediction error.
@@ -385,6 +443,10 @@ class Diagnosis:
         evidence); with ``p`` outputs the whitened ``L_n^{-1} e_n`` (``L_n L_n' = Sigma_n``).
     updated
         True when this sample entered the probabilities and statistics.
+    misfit
+        Posterior probability that the declared mode has stopped explaining the data since it
+        was declared (the one-sided test on its own standardised errors, :func:`misfit_variance`
+        and the module docstring); 0 while undecided or for a bank of one mode.
     """
 
     sample: int
@@ -397,6 +459,7 @@ class Diagnosis:
     prediction_errors: NDArray[np.float64]
     scaled_errors: NDArray[np.float64]
     updated: bool
+    misfit: float = 0.0
 
     @property
     def N(self) -> int:
@@ -459,6 +522,11 @@ class Diagnoser:
         q = settings.change_prior
         self._stay = 1.0 - q
         self._move = q / (N - 1) if N > 1 else 0.0
+        self._misfit_v = misfit_variance(q, window, self._n_out)
+        self._misfit_gain = 0.5 * (1.0 - 1.0 / self._misfit_v)
+        self._misfit_offset = 0.5 * self._n_out * math.log(self._misfit_v)
+        # one sample's evidence is capped like the CUSUM's (and finite for a bank of one mode)
+        self._misfit_cap = min(self._cap, 2.0 * math.log(_ODDS_LIMIT))
         self._nan = _frozen(np.full(N, math.nan))
         self._vicinities = tuple(n for n, mode in enumerate(bank.modes) if mode.is_vicinity)
         self._gap_cache: dict[tuple[int, int, bytes], float] = {}
@@ -489,7 +557,11 @@ class Diagnoser:
             self._declared, self._since = s.initial_mode, -1
         self._S = np.zeros((N, N))
         np.fill_diagonal(self._S, self.threshold)
+        self._llr = np.empty((N, N))  # scratch of _correct
         self._stat = np.zeros(N)
+        self._misfit_odds = 0.0  # Shiryaev's odds that the declared mode stopped fitting
+        self._misfit = 0.0
+        self._misfit_mode = self._declared
         # noise estimate: ring buffer of |z| of the selected mode
         self._absz = np.empty((s.noise_window, self._n_out) if self._block else s.noise_window)
         self._n_absz = 0
@@ -567,6 +639,9 @@ class Diagnoser:
             loglik = -0.5 * z * z - np.log(scale)
         else:
             loglik = -0.5 * (dof + 1.0) * np.log1p(z * z / dof) - np.log(scale)
+        if self._declared is not None:
+            z_d = float(z[self._declared])
+            self._misfit_evidence(z_d * z_d, dof)
         self._correct(loglik)
         return self._result(errors, z, True)
 
@@ -618,37 +693,66 @@ class Diagnoser:
         return q
 
     def _errors(self, ident: Identification, y: float, u: float) -> NDArray[np.float64] | None:
-        errors = [y - float(model.C @ x_hat) - model.D * u
-                  for model, x_hat in zip(ident.models, ident.x_hats, strict=True)]
-        return np.array(errors) if all(math.isfinite(e) for e in errors) else None
+        errors = np.empty(self._N)
+        for n, (model, x_hat) in enumerate(zip(ident.models, ident.x_hats, strict=True)):
+            e = y - float(model.C @ x_hat) - model.D * u
+            if not math.isfinite(e):
+                return None
+            errors[n] = e
+        return errors
 
     def _predict(self) -> None:
-        """The Markov prior step ``p <- Pi' p`` (a new array: results share the old one)."""
+        """The Markov prior step ``p <- Pi' p`` (a new array: results share the old one), and
+        the prior step of the misfit odds."""
         if self._N > 1:
             p = self._p * (self._stay - self._move)
             p += self._move  # sum(p) = 1 before the step
             p /= p.sum()
             self._p = p
+        if self._declared is not None:
+            q = self.settings.change_prior
+            odds = (self._misfit_odds + q) / (1.0 - q)
+            self._misfit_odds = odds if odds < _ODDS_LIMIT else _ODDS_LIMIT
+            self._misfit = self._misfit_odds / (1.0 + self._misfit_odds)
+
+    def _misfit_evidence(self, energy: float, dof: float | None) -> None:
+        """Shiryaev's update of the misfit odds with ``||z_d||^2`` of the declared mode ``d``
+        (Student-t ratio with ``dof`` degrees of freedom while the noise level is estimated)."""
+        if self._declared is None or not math.isfinite(energy):
+            return
+        if dof is None:
+            llr = self._misfit_gain * energy - self._misfit_offset
+        else:
+            half = 0.5 * (dof + self._n_out)
+            llr = half * (math.log1p(energy / dof) - math.log1p(energy / (self._misfit_v * dof))) - self._misfit_offset
+        odds = self._misfit_odds * math.exp(llr if llr < self._misfit_cap else self._misfit_cap)
+        self._misfit_odds = odds if odds < _ODDS_LIMIT else _ODDS_LIMIT
+        self._misfit = self._misfit_odds / (1.0 + self._misfit_odds)
 
     def _correct(self, loglik: NDArray[np.float64]) -> None:
         """Bayes' rule for the probabilities; the CUSUM recursions and the decision."""
         weights = np.exp(loglik - loglik.max())
-        p = self._p * weights
+        p = self._p * weights  # a new array: results share the old one
         total = p.sum()
         if total > 0.0 and math.isfinite(total):
-            self._p = p / total
+            p /= total
+            self._p = p
         if self._N < 2:
             return
-        # S is kept in [0, h] (h on its diagonal, so that a row's minimum is over the rivals)
-        llr = loglik[:, None] - loglik[None, :]
+        # S is kept in [0, h] (h on its diagonal, so that a row's minimum is over the rivals);
+        # in place, in a buffer of this diagnoser (a few calls fewer than np.clip and a new array)
+        llr = self._llr
+        np.subtract.outer(loglik, loglik, out=llr)
         np.minimum(llr, self._cap, out=llr)
         S = self._S
         S += llr
-        np.clip(S, 0.0, self.threshold, out=S)
+        np.maximum(S, 0.0, out=S)
+        np.minimum(S, self.threshold, out=S)
         stat = S.min(axis=1)
-        candidate = int(np.argmax(stat))
+        candidate = int(stat.argmax())
         if stat[candidate] >= self.threshold and candidate != self._declared:
             self._declared, self._since = candidate, self._sample
+            self._misfit_odds = self._misfit = 0.0  # a new declaration: its own test starts
         self._stat = stat
 
     def _record_noise(self, absz: float | NDArray[np.float64]) -> None:
@@ -795,6 +899,9 @@ class Diagnoser:
                 loglik[n] = -0.5 * distance - 0.5 * log_det
             else:
                 loglik[n] = -0.5 * (dof + p) * math.log1p(distance / dof) - 0.5 * log_det
+        if self._declared is not None:
+            w_d = whitened[self._declared]
+            self._misfit_evidence(float(w_d @ w_d), dof)
         self._correct(loglik)
         return self._result(errors, whitened, True)
 
@@ -822,12 +929,14 @@ class Diagnoser:
                 sample=self._sample, probabilities=self._p, declared=self._declared,
                 declared_since=self._since, noise_sigma=_frozen(levels), statistics=self._stat,
                 threshold=self.threshold, prediction_errors=errors, scaled_errors=z, updated=updated,
+                misfit=self._misfit,
             )
         sigma, _ = self._noise_level()
         return Diagnosis(
             sample=self._sample, probabilities=self._p, declared=self._declared,
             declared_since=self._since, noise_sigma=sigma, statistics=self._stat,
             threshold=self.threshold, prediction_errors=errors, scaled_errors=z, updated=updated,
+            misfit=self._misfit,
         )
 
     def current(self) -> Diagnosis:
