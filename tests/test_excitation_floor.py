@@ -143,3 +143,25 @@ def test_settings_and_scenario_files_take_the_share_and_name_its_mistakes():
     assert sc.controller.excitation_share == 0.5
     with pytest.raises(ScenarioError, match=r"^controller\.excitation_share"):
         loads_scenario(text.replace("excitation_share = 0.5", "excitation_share = -1"), "x.toml")
+
+
+def test_the_controller_runs_the_probing_floor_from_the_setting():
+    import numpy as np
+
+    from afdmpc import Controller
+    from afdmpc.scenario import load_scenario
+    from afdmpc.simulation import simulate
+
+    scenario = load_scenario("pitch-fault").with_(steps=60)
+    settings = scenario.controller.replace(kind="discriminating", rho_j="auto", excitation_share=50.0)
+    ctrl = Controller(scenario.bank, settings)
+    assert ctrl.excitation is not None and ctrl.excitation.share == 50.0
+    with_floor = simulate(scenario, settings, noise_sigma=0.01, seed=0)
+    without = simulate(scenario, settings.replace(excitation_share=None), noise_sigma=0.01, seed=0)
+    rho_f = np.asarray(with_floor.extra["rho_j"])
+    rho_0 = np.asarray(without.extra["rho_j"])
+    declared = np.asarray(with_floor.declared)
+    first = int(np.argmax(declared >= 0)) if np.any(declared >= 0) else len(declared)
+    assert first < 40
+    assert np.all(rho_f[first + 2:] > 0.0)  # the floor keeps probing once a mode is declared
+    assert np.sum(rho_f > 0) > np.sum(rho_0 > 0)

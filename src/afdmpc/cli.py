@@ -43,7 +43,8 @@ _FLAGS = {"kind": "--controller", "method": "--method", "rho_j": "--rho-j", "n_d
           "sdp_solver": "--sdp-solver", "dither_amplitude": "--dither", "steps": "--steps", "seed": "--seed",
           "noise": "--noise", "controllers": "--controllers", "runs": "--runs", "dither": "--dither",
           "workers": "--workers", "scheduler": "--scheduler", "out_dir": "--out", "noise_sigma": "--noise",
-          "excitation_budget": "--excitation-budget", "rho_j_max": "--rho-j-max",
+          "excitation_budget": "--excitation-budget", "excitation_share": "--excitation-share",
+          "rho_j_max": "--rho-j-max",
           "dither_amplitudes": "--dither-amplitudes", "budgets": "--budgets", "fault_free": "--fault-free"}
 # the diagnosis's settings and their flags (diagnosis.<field> in an error)
 _DIAGNOSIS_FLAGS = {"noise_sigma": "--diagnosis-sigma", "change_prior": "--change-prior",
@@ -227,7 +228,7 @@ def _settings_from_args(scenario, args):
         changes["sdp_solver"] = args.sdp_solver
     if getattr(args, "dither", None) is not None:
         changes["dither_amplitude"] = args.dither
-    for name in ("excitation_budget", "rho_j_max"):
+    for name in ("excitation_budget", "excitation_share", "rho_j_max"):
         if getattr(args, name, None) is not None:
             changes[name] = getattr(args, name)
     diagnosis = _diagnosis_changes(args)
@@ -269,7 +270,10 @@ def _add_diagnosis_flags(s: argparse.ArgumentParser, rho_max: bool = True) -> No
     s.add_argument("--excitation-budget", type=_number, dest="excitation_budget", default=None,
                    help="with --rho-j auto: tracking premium per step, J(u) - J(u_plain), the excitation may "
                         "cost (default: the scenario's, else no cap)")
-    if rho_max:  # a campaign sweeps rho_J itself
+    if rho_max:  # a campaign sweeps rho_J itself (and takes a probing floor from a scenario file)
+        s.add_argument("--excitation-share", type=_number, dest="excitation_share", default=None,
+                       help="with --rho-j auto: a probing floor under the scheduled weight, whose tracking premium "
+                            "is this share of a typical plain plan's cost (default: the scenario's, else none)")
         s.add_argument("--rho-j-max", type=_number, dest="rho_j_max", default=None,
                        help="with --rho-j auto: the weight at full ambiguity (default: the default rho_J)")
 

@@ -263,7 +263,8 @@ class Controller:
                 # rho_j is the weight at full ambiguity; the step's weight is scheduled
                 self.rho_j = default if settings.rho_j_max is None else float(settings.rho_j_max)
                 if settings.kind is ControllerKind.DISCRIMINATING:
-                    self.excitation = ExcitationScheduler(self.rho_j, settings.excitation_budget)
+                    self.excitation = ExcitationScheduler(self.rho_j, settings.excitation_budget,
+                                                          share=settings.excitation_share)
             else:
                 self.rho_j = default if settings.rho_j is None else float(settings.rho_j)
         self.soft_penalty = settings.soft_penalty if settings.soft_penalty is not None else self.rho_j
@@ -523,7 +524,8 @@ class Controller:
             def cost(u: np.ndarray) -> float:
                 return float(u @ Q @ u + 2.0 * q @ u)
 
-            self.excitation.record(rho_j, cost(chosen.plan) - cost(plain.plan))
+            j_plain = cost(plain.plan)
+            self.excitation.record(rho_j, cost(chosen.plan) - j_plain, j_plain + float(polytope.constant))
         except (ValueError, FloatingPointError, TypeError):
             return
 
