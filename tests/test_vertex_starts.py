@@ -61,3 +61,27 @@ def test_two_fresh_controllers_give_the_same_inputs_with_the_working_set_memory(
     a = simulate(scenario, scenario.controller, seed=1)
     b = simulate(scenario, scenario.controller, seed=1)
     assert np.array_equal(np.asarray(a.u), np.asarray(b.u))
+
+
+def test_a_large_problem_takes_vertex_starts_only_under_a_time_limit():
+    import time
+
+    from afdmpc.solvers.multistart import VERTEX_MAX_TERMS
+
+    rng = np.random.default_rng(4)
+    n = 4
+    terms = []
+    for _ in range(VERTEX_MAX_TERMS + 4):
+        B = rng.standard_normal((n, n))
+        terms.append((B.T @ B, rng.standard_normal(n), rng.standard_normal()))
+    problem = DiscriminationProblem(Q_J=0.1 * np.eye(n), q_J=0.1 * rng.standard_normal(n), terms=terms,
+                                    Q_c=np.eye(n), q_c=np.zeros(n))
+    loose = []
+    for seed in range(6):
+        free = solve_discrimination(problem, method="refined", n_draws=3, seed=seed, vertex_starts=4)
+        assert free.info.get("vertex_starts") is None
+        timed = solve_discrimination(problem, method="refined", n_draws=3, seed=seed, vertex_starts=4,
+                                     deadline=time.perf_counter() + 60.0)
+        if free.relative_gap is not None and free.relative_gap > VERTEX_GAP:
+            loose.append(timed.info.get("vertex_starts"))
+    assert all(v is not None and v >= 1 for v in loose)

@@ -341,8 +341,9 @@ class SolverSettings:
         ``"refined"``: when the certified relative gap after the refinement is still above
         :data:`~afdmpc.solvers.multistart.VERTEX_GAP`, refine also from the best
         ``vertex_starts`` vertices of the input box that switch at most twice over the horizon
-        (:func:`~afdmpc.solvers.multistart.multi_start`; 0: never).  Never worse than the point
-        it starts from; on the example's closed loops it reaches the certified optimum on the
+        (:func:`~afdmpc.solvers.multistart.multi_start`; 0: never), on a problem of at most
+        :data:`~afdmpc.solvers.multistart.VERTEX_MAX_TERMS` terms or under a time limit.  Never
+        worse than the point it starts from; on the example's closed loops it reaches the certified optimum on the
         few steps where the refinement from the draws stops at a local minimum.
     global_time_limit_s
         ``"global"`` without a budget: SCIP's time limit.

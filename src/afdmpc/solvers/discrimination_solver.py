@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import SettingsError, SolverUnavailableError
 from ..settings import BranchBoundMode, SDPSolver, SolveMethod, SolverSettings, check_draws, number_setting
 from .branch_bound import BranchBoundSettings, branch_and_bound
-from .multistart import VERTEX_GAP, multi_start
+from .multistart import VERTEX_GAP, VERTEX_MAX_TERMS, multi_start
 from .multistart import warm_up as warm_up_multistart
 from .problem import (
     BOUND_TOL,
@@ -410,6 +410,8 @@ class _Solve:
         s = self.s
         if not s.vertex_starts or stopped or _relative_gap(objective, lower_bound) <= VERTEX_GAP:
             return u, objective, stopped
+        if self.soft is None and self.problem.terms.M.shape[0] > VERTEX_MAX_TERMS:
+            return u, objective, stopped  # a large problem without a time limit: see VERTEX_MAX_TERMS
         if self.soft is not None and time.perf_counter() > self.soft:
             return u, objective, True
         res = multi_start(self.problem, u, objective, n_starts=s.vertex_starts, refiner=refiner, deadline=self.soft)

@@ -44,7 +44,7 @@ from .randomization import LineData, _objective, _violation
 from .refine import Refiner, RefineStatus
 
 __all__ = ["MultiStartResult", "box_of", "switching_patterns", "vertex_candidates", "multi_start",
-           "MAX_VERTICES", "MAX_VERTEX_WORK", "VERTEX_GAP", "warm_up"]
+           "MAX_VERTICES", "MAX_VERTEX_WORK", "VERTEX_GAP", "VERTEX_MAX_TERMS", "warm_up"]
 
 #: Largest number of vertices evaluated per call (fewer switches are allowed beyond it).
 MAX_VERTICES = 1024
@@ -54,6 +54,11 @@ MAX_VERTEX_WORK = 2_000_000
 #: The relative certified gap above which a solver should run :func:`multi_start` (the steps below
 #: it were all at the global optimum on the example; see the module docstring).
 VERTEX_GAP = 1e-3
+#: Without a time limit a solver runs :func:`multi_start` only on problems of at most this many
+#: terms (the example has 10, ``quadruple-tank`` 30): each start is a refinement whose QPs grow
+#: with the terms, and on the larger banks (120 and 280 terms) four starts cost some 10 ms, which
+#: would set the tail of the step times.  Under a time limit any size runs, until the deadline.
+VERTEX_MAX_TERMS = 32
 #: A vertex counts as feasible when it violates no row by more than this.
 _FEASIBILITY_TOL = 1e-9
 #: A refined point must improve on the best so far by this much (relative) to replace it.
