@@ -7,7 +7,7 @@ records the problem (13) of every step, and solves each recorded problem with
 * ``refined-vs0``: ``sdr`` and the convex-concave refinement from the best draws alone,
 * ``refined`` (the library's default): the same, then, on a step whose certified gap is still
   above :data:`~afdmpc.solvers.multistart.VERTEX_GAP`, the refinement from the best
-  ``--vs-starts`` box vertices with at most two switches
+  ``--vs-starts`` box vertices (default 2, as the library) with at most two switches
   (:func:`afdmpc.solvers.multistart.multi_start`; deterministic, no deadline),
 * ``refined+bb``: ``solve_discrimination`` with a deadline ``--budget-ms`` after its start (or, with
   ``--nodes N``, with at most N nodes and no deadline: independent of the load):
@@ -168,7 +168,7 @@ def main() -> None:
     ap.add_argument("--scip", action="store_true", help="also run SCIP for the reference")
     ap.add_argument("--time-limit", type=float, default=20.0, help="SCIP time limit per problem (s)")
     ap.add_argument("--tol", type=float, default=1e-4)
-    ap.add_argument("--vs-starts", type=int, default=4,
+    ap.add_argument("--vs-starts", type=int, default=2,
                     help="refined: refinements from the best box vertices on a loose step (vertex_starts)")
     args = ap.parse_args()
     warm_up()

@@ -29,7 +29,7 @@ def test_vertex_starts_is_validated_and_passed_to_the_solver():
     with pytest.raises(SettingsError, match="vertex_starts"):
         ControllerSettings(vertex_starts=1.5)
     assert ControllerSettings(vertex_starts=0).solver.vertex_starts == 0
-    assert ControllerSettings().solver.vertex_starts == SolverSettings().vertex_starts == 4
+    assert ControllerSettings().solver.vertex_starts == SolverSettings().vertex_starts == 2
 
 
 @pytest.mark.parametrize("seed", range(8))

@@ -362,7 +362,7 @@ class SolverSettings:
     bb_gap: float = 1e-4
     bb_max_nodes: int = 64
     bb_time_ms: float | None = None
-    vertex_starts: int = 4
+    vertex_starts: int = 2
     global_time_limit_s: float = 60.0
 
     def __post_init__(self) -> None:
@@ -575,7 +575,7 @@ class ControllerSettings:
     time_budget_ms: float | None = None
     branch_bound: BranchBoundMode = BranchBoundMode.DEADLINE
     bb_time_ms: float | None = None
-    vertex_starts: int = 4
+    vertex_starts: int = 2
     u_prev: Channels = 0.0
     prior_mode: int = 0
     tie_tol: float = 1e-9
