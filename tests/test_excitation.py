@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from factories import diagnosis_record as _diagnosis
 
 import afdmpc
 from afdmpc.controller import Controller, _default_rho_j
@@ -20,17 +21,6 @@ from afdmpc.excitation import (
 )
 from afdmpc.problems import discrimination_problem
 from afdmpc.settings import ControllerSettings
-
-
-def _diagnosis(p, declared=None, stat=None, threshold=5.0, misfit=0.0):
-    from afdmpc.diagnosis import Diagnosis
-
-    p = np.asarray(p, dtype=float)
-    nan = np.full(p.shape, np.nan)
-    return Diagnosis(sample=0, probabilities=p, declared=declared, declared_since=None, noise_sigma=0.01,
-                     statistics=np.zeros(p.shape) if stat is None else np.asarray(stat, dtype=float),
-                     threshold=threshold, prediction_errors=nan, scaled_errors=nan, updated=True,
-                     misfit=misfit)
 
 
 def test_schedule_is_zero_for_a_certain_mode_and_full_at_full_ambiguity():

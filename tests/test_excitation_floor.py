@@ -5,22 +5,12 @@ import math
 
 import numpy as np
 import pytest
+from factories import diagnosis_record as _diagnosis
 
-from afdmpc.diagnosis import Diagnosis
 from afdmpc.errors import SettingsError
 from afdmpc.excitation import FLOOR_STEP, WEIGHT_CUTOFF, ExcitationScheduler
 from afdmpc.scenario import ScenarioError, loads_scenario
 from afdmpc.settings import ControllerSettings
-
-
-def _diagnosis(p, declared=None, stat=None, threshold=5.0, misfit=0.0):
-    p = np.asarray(p, dtype=float)
-    nan = np.full(p.shape, np.nan)
-    return Diagnosis(sample=0, probabilities=p, declared=declared, declared_since=None, noise_sigma=0.01,
-                     statistics=np.zeros(p.shape) if stat is None else np.asarray(stat, dtype=float),
-                     threshold=threshold, prediction_errors=nan, scaled_errors=nan, updated=True,
-                     misfit=misfit)
-
 
 CERTAIN = _diagnosis([0.999, 0.001], declared=0, stat=[5.0, 0.0])  # reactive weight 0
 UNDECIDED = _diagnosis([0.5, 0.5])  # reactive weight rho_max

@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from factories import concave_problem
 
 from afdmpc.errors import ProblemError, SettingsError
 from afdmpc.solvers.branch_bound import BranchBoundSettings, branch_and_bound
@@ -20,18 +21,6 @@ from afdmpc.solvers.multistart import (
 )
 from afdmpc.solvers.problem import DiscriminationProblem
 from afdmpc.solvers.refine import refine
-
-
-def concave_problem(n=4, seed=0, lo=-1.0, hi=2.0):
-    """f(u) = 0.1||u||^2 - max_k (q_k(u)) pieces with minima at box vertices."""
-    rng = np.random.default_rng(seed)
-    terms = []
-    for _ in range(3):
-        B = rng.standard_normal((n, n))
-        terms.append((B.T @ B, rng.standard_normal(n), rng.standard_normal()))
-    width = hi - lo
-    return DiscriminationProblem(Q_J=0.1 * np.eye(n), q_J=0.1 * rng.standard_normal(n), terms=terms,
-                                 Q_c=2.0 * np.eye(n) / width, q_c=np.full(n, -(hi + lo) / width))
 
 
 def test_box_of_reads_the_single_variable_rows():

@@ -4,23 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from factories import concave_problem
 
 from afdmpc.errors import SettingsError
 from afdmpc.settings import ControllerSettings, SolverSettings
 from afdmpc.solvers.discrimination_solver import solve_discrimination
 from afdmpc.solvers.multistart import VERTEX_GAP
 from afdmpc.solvers.problem import DiscriminationProblem
-
-
-def concave_problem(n=4, seed=0, lo=-1.0, hi=2.0):
-    rng = np.random.default_rng(seed)
-    terms = []
-    for _ in range(3):
-        B = rng.standard_normal((n, n))
-        terms.append((B.T @ B, rng.standard_normal(n), rng.standard_normal()))
-    width = hi - lo
-    return DiscriminationProblem(Q_J=0.1 * np.eye(n), q_J=0.1 * rng.standard_normal(n), terms=terms,
-                                 Q_c=2.0 * np.eye(n) / width, q_c=np.full(n, -(hi + lo) / width))
 
 
 def test_vertex_starts_is_validated_and_passed_to_the_solver():
