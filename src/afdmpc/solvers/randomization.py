@@ -565,37 +565,25 @@ def _search_envelope(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol,
     switches = 0
     while True:
         # the next breakpoint: the first root r > a at which a piece rises above the top piece
-        ak = alpha[top]
-        bk = beta[top]
-        gk = gamma[top]
-        hk = values[top]
-        hk_hi = h_hi[top]
-        sk = scale[top]
         r = a_hi
         after = -1
         switched = False
         for j in range(K):
             if j == top:
                 continue
-            c2 = alpha[j] - ak
-            c1 = beta[j] - bk
-            margin = scale[j] + sk
-            if values[j] - hk < -margin and h_hi[j] - hk_hi < -margin:
+            c2 = alpha[j] - alpha[top]
+            c1 = beta[j] - beta[top]
+            margin = scale[j] + scale[top]
+            if values[j] - values[top] < -margin and h_hi[j] - h_hi[top] < -margin:
                 if c2 >= 0.0 or _monotone(c2, c1, a, a_hi, span):
                     continue  # h_j stays below h_top on [a, a_hi]
-            above, x = _overtakes(c2, c1, gamma[j] - gk, a)
+            above, x = _overtakes(c2, c1, gamma[j] - gamma[top], a)
             if above and left[j] != breakpoints:
                 # j is on top: it replaces the top piece for the rest of this scan (the pieces
                 # before j are compared with it in the next one), and the replaced piece does not
                 # come back at this point (rounding cannot make the replacements cycle)
                 left[top] = breakpoints
                 top = j
-                ak = alpha[top]
-                bk = beta[top]
-                gk = gamma[top]
-                hk = values[top]
-                hk_hi = h_hi[top]
-                sk = scale[top]
                 r = a_hi
                 after = -1
                 switched = True
@@ -610,6 +598,9 @@ def _search_envelope(alpha, beta, gamma, a_lo, a_hi, sigma, tau, omega, sep_tol,
             continue
         switches = 0
         # the top piece on [a, r]: its stationary point when convex and inside
+        ak = alpha[top]
+        bk = beta[top]
+        gk = gamma[top]
         if ak > 0.0:
             x = -bk / (2.0 * ak)
             if a < x < r and (ak * x + bk) * x + gk <= best_f:
