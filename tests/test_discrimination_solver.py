@@ -363,7 +363,9 @@ def test_a_loose_step_closes_its_gap_with_a_budget(seed):
     problem = random_problem(np.random.default_rng(seed))
     refined = solve_discrimination(problem, n_draws=20, seed=0, branch_bound="off")
     assert _gap(refined) > 1e-3  # loose
-    res = solve_discrimination(problem, n_draws=20, seed=0, time_budget_ms=5000.0, bb_gap=1e-6)
+    # the node cap, not the time, must be what could stop it: the gap closes on any machine
+    res = solve_discrimination(problem, n_draws=20, seed=0, time_budget_ms=60000.0, bb_gap=1e-6,
+                               bb_max_nodes=10**4)
     assert _gap(res) <= 1e-6
     assert res.status is SolveStatus.OPTIMAL
     assert res.info["bb_status"] == "optimal"

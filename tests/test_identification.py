@@ -147,7 +147,8 @@ def test_ball_lsq_hard_case_e_orthogonal_to_leading_singular_vectors():
         np.testing.assert_allclose(V[:, :2].T @ solution.x, 0.0, atol=1e-14)
     e_perp = U[:, 4]  # orthogonal to the range of W: x = 0 and the constraint is inactive
     solution = ball_constrained_lsq(W, e_perp, 1.0)
-    assert not solution.active and np.linalg.norm(solution.x) <= 1e-15
+    # round-off only: a few eps / sigma_min (= 0.1), whatever the machine's BLAS
+    assert not solution.active and np.linalg.norm(solution.x) <= 100 * np.finfo(float).eps / 0.1
     assert solution.residual == pytest.approx(1.0, rel=1e-14)
 
 
