@@ -128,6 +128,50 @@ def test_spec_sweeps_have_their_own_runs_and_keys():
         CampaignSpec(scenario="pitch-fault", runs=1, controllers=("discriminating",), budgets=(0.1,))
 
 
+def test_auto_sweeps_its_probing_floor_on_its_own_curve():
+    spec = CampaignSpec(scenario="pitch-fault", runs=2, noise=(0.01,), controllers=("plain", "discriminating"),
+                        rho_j=(0.5, "auto"), floors=(0.25, 0.5))
+    runs = spec.run_list()
+    auto = [p for p in runs if p.rho_j == "auto"]
+    assert len(auto) == 4 and {p.excitation_floor for p in auto} == {0.25, 0.5}
+    assert {p.curve for p in auto} == {"auto"}
+    assert "discriminating/rho_j=auto/floor=0.25/noise=0.01/run=1" in {p.key for p in auto}
+    assert len({p.key for p in runs}) == len(runs)
+    # one floor for every auto run: a point of the auto curve; a budget alone: the budget's curve
+    one = CampaignSpec(scenario="pitch-fault", runs=1, controllers=("discriminating",), rho_j=("auto",),
+                       excitation_floor=0.3).run_list()
+    assert [(p.excitation_floor, p.curve) for p in one] == [(0.3, "auto")]
+    capped = CampaignSpec(scenario="pitch-fault", runs=1, controllers=("discriminating",), rho_j=("auto",),
+                          budgets=(0.1,)).run_list()
+    assert [(p.excitation_budget, p.curve) for p in capped] == [(0.1, "auto-budget")]
+    for bad in ((0.0,), (1.5,), (-0.1,)):
+        with pytest.raises(SettingsError, match=r"^floors:"):
+            CampaignSpec(scenario="pitch-fault", runs=1, controllers=("discriminating",), rho_j=("auto",),
+                         floors=bad)
+    with pytest.raises(SettingsError, match=r"^floors:"):
+        CampaignSpec(scenario="pitch-fault", runs=1, controllers=("discriminating",), floors=(0.5,))
+    with pytest.raises(SettingsError, match=r"^floors:"):
+        CampaignSpec(scenario="pitch-fault", runs=1, controllers=("discriminating",), rho_j=("auto",),
+                     floors=(0.5,), budgets=(0.1,))
+    with pytest.raises(SettingsError, match=r"^excitation_floor:"):
+        CampaignSpec(scenario="pitch-fault", runs=1, excitation_floor=2.0)
+
+
+def test_a_floor_run_applies_its_floor_and_is_labelled_by_it():
+    from afdmpc.campaign.report import cell_label
+
+    spec = CampaignSpec(scenario="pitch-fault", runs=1, noise=(0.01,), controllers=("discriminating",),
+                        rho_j=("auto",), floors=(0.5,), steps=40, n_draws=10)
+    row = run_one(spec.run_list()[0])
+    assert row["curve"] == "auto" and row["curve_value"] == 0.5 and row["excitation_floor"] == 0.5
+    assert math.isnan(row["excitation_budget"])
+    assert cell_label(row) == "discriminating (auto, floor=0.5)"
+    assert cell_label({"controller": "discriminating", "curve": "auto-budget", "curve_value": 0.1}) == \
+        "discriminating (auto, budget=0.1)"
+    assert cell_label({"controller": "discriminating", "curve": "auto", "curve_value": math.nan}) == \
+        "discriminating (auto)"
+
+
 def test_run_one_judges_the_diagnosis_declared_modes():
     from afdmpc.scenario import load_scenario
     from afdmpc.simulation import simulate

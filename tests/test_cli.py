@@ -318,7 +318,8 @@ def test_campaign_sweep_and_fault_free_flags(tmp_path):
 
 
 def test_campaign_sweep_flags_refuse_bad_lists(tmp_path, capsys):
-    for argv in (["--budgets", "1,,2"], ["--dither-amplitudes", "x"]):
+    for argv in (["--budgets", "1,,2"], ["--dither-amplitudes", "x"], ["--floors", "0.5,x"],
+                 ["--floors", "2", "--rho-j", "auto", "--controllers", "discriminating"]):
         assert main(["campaign", "pitch-fault", *argv, "--out", str(tmp_path / "x")]) == 2
         line = _one_line_error(capsys.readouterr().err)
         assert argv[0] in line

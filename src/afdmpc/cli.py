@@ -43,9 +43,10 @@ _FLAGS = {"kind": "--controller", "method": "--method", "rho_j": "--rho-j", "n_d
           "sdp_solver": "--sdp-solver", "dither_amplitude": "--dither", "steps": "--steps", "seed": "--seed",
           "noise": "--noise", "controllers": "--controllers", "runs": "--runs", "dither": "--dither",
           "workers": "--workers", "scheduler": "--scheduler", "out_dir": "--out", "noise_sigma": "--noise",
-          "excitation_budget": "--excitation-budget", "excitation_share": "--excitation-share",
+          "excitation_budget": "--excitation-budget", "excitation_floor": "--excitation-floor",
           "rho_j_max": "--rho-j-max",
-          "dither_amplitudes": "--dither-amplitudes", "budgets": "--budgets", "fault_free": "--fault-free"}
+          "dither_amplitudes": "--dither-amplitudes", "budgets": "--budgets", "floors": "--floors",
+          "fault_free": "--fault-free"}
 # the diagnosis's settings and their flags (diagnosis.<field> in an error)
 _DIAGNOSIS_FLAGS = {"noise_sigma": "--diagnosis-sigma", "change_prior": "--change-prior",
                     "false_alarm_mtbf": "--false-alarm-mtbf", "min_evidence": "--min-evidence"}
@@ -228,7 +229,7 @@ def _settings_from_args(scenario, args):
         changes["sdp_solver"] = args.sdp_solver
     if getattr(args, "dither", None) is not None:
         changes["dither_amplitude"] = args.dither
-    for name in ("excitation_budget", "excitation_share", "rho_j_max"):
+    for name in ("excitation_budget", "excitation_floor", "rho_j_max"):
         if getattr(args, name, None) is not None:
             changes[name] = getattr(args, name)
     diagnosis = _diagnosis_changes(args)
@@ -270,10 +271,11 @@ def _add_diagnosis_flags(s: argparse.ArgumentParser, rho_max: bool = True) -> No
     s.add_argument("--excitation-budget", type=_number, dest="excitation_budget", default=None,
                    help="with --rho-j auto: tracking premium per step, J(u) - J(u_plain), the excitation may "
                         "cost (default: the scenario's, else no cap)")
-    if rho_max:  # a campaign sweeps rho_J itself (and takes a probing floor from a scenario file)
-        s.add_argument("--excitation-share", type=_number, dest="excitation_share", default=None,
-                       help="with --rho-j auto: a probing floor under the scheduled weight, whose tracking premium "
-                            "is this share of a typical plain plan's cost (default: the scenario's, else none)")
+    if rho_max:  # a campaign sweeps rho_J and the floor itself (--floors)
+        s.add_argument("--excitation-floor", type=_number, dest="excitation_floor", default=None,
+                       help="with --rho-j auto: a probing floor under the scheduled weight once a mode is "
+                            "declared, as a share of the weight at full ambiguity, in (0, 1] (default: the "
+                            "scenario's, else none)")
         s.add_argument("--rho-j-max", type=_number, dest="rho_j_max", default=None,
                        help="with --rho-j auto: the weight at full ambiguity (default: the default rho_J)")
 
@@ -364,7 +366,8 @@ def _cmd_campaign(args) -> int:
                             diagnosis=_diagnosis_changes(args) or None,
                             excitation_budget=args.excitation_budget,
                             dither_amplitudes=tuple(args.dither_amplitudes or ()),
-                            budgets=tuple(args.budgets or ()), fault_free=args.fault_free)
+                            budgets=tuple(args.budgets or ()), floors=tuple(args.floors or ()),
+                            fault_free=args.fault_free)
     except AfdmpcError as exc:
         raise _flag_error(exc) from None
     workers = None if args.scheduler is not None else args.workers
@@ -467,6 +470,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--budgets", type=_numbers, default=None,
                    help="comma-separated excitation budgets of rho_j=auto: auto's trade-off curve (needs "
                         "--rho-j auto) (default: none)")
+    s.add_argument("--floors", type=_numbers, default=None,
+                   help="comma-separated probing floors of rho_j=auto, shares of its weight at full ambiguity in "
+                        "(0, 1]: auto's trade-off curve (needs --rho-j auto; not with --budgets) (default: none)")
     s.add_argument("--fault-free", action="store_true", dest="fault_free",
                    help="run only the first plant phase (fault-free runs, e.g. with --steps 5000, for false alarms)")
     s.add_argument("--draws", type=_int(0), default=None, help="draws of Algorithm 1 (default: the scenario's)")

@@ -264,7 +264,7 @@ class Controller:
                 self.rho_j = default if settings.rho_j_max is None else float(settings.rho_j_max)
                 if settings.kind is ControllerKind.DISCRIMINATING:
                     self.excitation = ExcitationScheduler(self.rho_j, settings.excitation_budget,
-                                                          share=settings.excitation_share)
+                                                          floor=settings.excitation_floor)
             else:
                 self.rho_j = default if settings.rho_j is None else float(settings.rho_j)
         self.soft_penalty = settings.soft_penalty if settings.soft_penalty is not None else self.rho_j
@@ -525,7 +525,7 @@ class Controller:
                 return float(u @ Q @ u + 2.0 * q @ u)
 
             j_plain = cost(plain.plan)
-            self.excitation.record(rho_j, cost(chosen.plan) - j_plain, j_plain + float(polytope.constant))
+            self.excitation.record(rho_j, cost(chosen.plan) - j_plain)
         except (ValueError, FloatingPointError, TypeError):
             return
 

@@ -68,28 +68,30 @@ the new weight by ``sqrt(budget / premium)`` with a premium measured at *another
 first version of this schedule did, over- or under-corrects in proportion to the ratio of the
 two weights.)
 
-*The probing floor (``excitation_share``).*  The terms above react to a doubt the data have
+*The probing floor (``excitation_floor``).*  The terms above react to a doubt the data have
 already raised, and a switch that leaves no trace until the input moves (every mode of the same
 gain at a steady state, as on ``pitch-fault``) raises none: a schedule that waits for a doubt
 starts late.  What the excitation present *when* the switch happens is worth follows from the
-diagnosis's own prior: the switch time is geometric, probability ``q`` (``change_prior``) per
-sample, so while the diagnosis is certain the switch comes at the next sample with the same
-probability ``q`` at every sample, and a step of weight ``rho`` is worth ``lambda q I(rho)``, the
-same function of ``rho`` at every such sample (``I`` the expected evidence, increasing and
-concave in ``rho``).  Allowing the premium ``c rho_t^2`` on average a share ``s`` of the plain
-plan's cost ``J_plain`` per step,
+diagnosis's own prior: the switch time is geometric, probability ``q`` per sample, so while the
+diagnosis is certain the switch comes at the next sample with the same probability ``q`` at every
+sample, and a step of weight ``rho`` is worth ``lambda q I(rho)``, the same function of ``rho``
+at every such sample (``I`` the expected evidence, increasing and concave in ``rho``).  Under an
+average premium :math:`\frac{1}{T} \sum_t c \rho_t^2 \le b`, the Lagrangian of
+:math:`\max \sum_t \lambda q I(\rho_t)` is separable in ``t`` with the same strictly concave term
+at every sample: the optimum is one constant weight ``rho_f`` (the budget spent evenly), whose
+value depends on the plant's ``c`` and ``I``.  These are not estimated: the user gives the floor
+as a share ``f`` of ``rho_max`` (``excitation_floor``), so that ``auto`` with a floor ``f`` is
+the constant weight ``f rho_max`` while the diagnosis is certain, with the reactive terms on top:
 
 .. math::
 
-    \max_{\rho_1, \dots, \rho_T} \sum_t \lambda q\, I(\rho_t)
-    \quad \text{s.t.} \quad \frac{1}{T} \sum_t c \rho_t^2 \le s\, \bar J_{\text{plain}},
+    \rho_J(t) = \rho_{\max}\, \min\bigl(1,\ \max(f, A(t), D(t), M(t))\bigr)
+    \quad \text{once a mode is declared.}
 
-has a Lagrangian separable in ``t`` with the same strictly concave term at every sample: the
-optimum is one constant weight, and (``I`` increasing) the constraint binds,
-:math:`c \rho_f^2 = s \bar J_{\text{plain}}`, :math:`\rho_f = \sqrt{s \bar J_{\text{plain}} / c}`:
-the budget spent evenly.  The schedule is then ``rho = max(rho_f, rho_max max(A, D, M))``: the
-reactive terms on top of the floor, which they exceed only when a doubt makes a step worth more
-than ``lambda q I``.  :class:`ExcitationScheduler` estimates ``rho_f`` online (see there).
+A campaign sweeps ``f`` (``afdmpc campaign --floors``) to draw ``auto``'s trade-off curve next to
+the constant weights'.  (A floor estimated online as the weight whose premium is a share of the
+plain plan's predicted cost was measured to climb to ``rho_max`` on ``pitch-fault``: at rest the
+plain plan's cost is near zero and changes with the mode, so a share of it names no weight.)
 
 *N modes.*  Each pair of modes ``(m, n)`` is a confusion whose plausibility under the current
 probabilities is :math:`p_m p_n`; :func:`pair_plausibility` normalises it to 1 for the most
@@ -101,26 +103,19 @@ little separation and a pair below :data:`PAIR_CUTOFF` drops out of the problem.
 from __future__ import annotations
 
 import math
-from collections import deque
-
 import numpy as np
 from numpy.typing import NDArray
 
 from .diagnosis import Diagnosis
 from .errors import SettingsError
 
-__all__ = ["evidence_deficit", "ambiguity", "misfit", "pair_plausibility", "excitation_weight", "ExcitationScheduler",
-           "WEIGHT_CUTOFF", "PAIR_CUTOFF", "FLOOR_STEP"]
+__all__ = ["evidence_deficit", "ambiguity", "misfit", "pair_plausibility", "excitation_weight",
+           "ExcitationScheduler", "WEIGHT_CUTOFF", "PAIR_CUTOFF"]
 
 #: Weights below this share of ``rho_max`` are zero (the plain QP's answer is then (13)'s).
 WEIGHT_CUTOFF = 0.01
 #: Pairs whose plausibility (relative to the most plausible pair) is below this drop out of (13).
 PAIR_CUTOFF = 1e-3
-#: The largest factor by which the probing floor of ``excitation_share`` moves in one step.
-FLOOR_STEP = 1.2
-#: The floor's running means of the premium and of ``rho^2`` forget this many times faster than
-#: the budget's (``memory``): the floor follows the curvature at its own weight.
-FLOOR_MEMORY_SHARE = 2.0
 
 
 def evidence_deficit(diagnosis: Diagnosis) -> float:
@@ -194,7 +189,8 @@ def excitation_weight(
     premium_weight: float | None = None,
     cutoff: float = WEIGHT_CUTOFF,
 ) -> float:
-    """The weight ``rho_J`` of (13) for the next step: ``rho_max * max(A, D, M)``, within the budget.
+    """The weight ``rho_J`` of (13) for the next step: ``rho_max * max(A, D, M)``, within the budget
+    (``A`` :func:`ambiguity`, ``D`` :func:`evidence_deficit`, ``M`` :func:`misfit`).
 
     Parameters
     ----------
@@ -248,26 +244,12 @@ class ExcitationScheduler:
     basin, for instance where ``J`` is nearly flat in some input direction), so the premium is
     not always ``c rho^2``.
 
-    With a ``share`` ``s`` (``excitation_share``), a probing floor ``rho_f`` under the scheduled
-    weight (the module's derivation: the constant weight whose premium is ``s`` times the plain
-    plan's cost, ``c rho_f^2 = s J_plain``), estimated from what the controller measures at
-    every step it excites, the premium ``J(u_applied) - J(u_plain)`` and the plain plan's cost
-    ``J(u_plain)`` (constant included, :meth:`record`):
-
-    - ``c`` is the ratio of the running means (over ``memory / 2`` steps) of the premiums and of
-      ``rho^2``, so ``sqrt(s J_plain / c) = rho_rms sqrt(s / ratio)``, ``ratio`` the running
-      premium ratio: the weight moves multiplicatively toward the one whose premium ratio is
-      the share, and at most a factor :data:`FLOOR_STEP` per step either way;
-    - ``J_plain`` is the median of the last ``memory`` steps' plain costs: the plain cost of a
-      typical step.  ``J(u_plain)`` is heavy-tailed (a start transient or a reference step costs
-      orders of magnitude more than a step at rest), and its mean would spend on those steps a
-      budget meant for every step;
-    - the floor starts at the first declaration (before it the deficit's weight is ``rho_max``
-      anyway), from the least weight that is not zero (``WEIGHT_CUTOFF * rho_max``), and is at
-      most ``rho_max``.
-
-    With a floor the weight is never zero once a mode is declared, so the relaxation is solved
-    at every step.  A budget's account (above) still holds the total, floor included.
+    With a ``floor`` ``f`` (``excitation_floor``), the weight is at least ``f * rho_max`` once a
+    mode is declared (the module's derivation: the constant weight that spends a tracking budget
+    evenly, given as a share of ``rho_max``); before the first declaration the deficit is 1 and the
+    weight ``rho_max`` anyway.  With a floor the weight is never zero once a mode is declared, so
+    the relaxation is solved at every step.  A budget's account (above) still holds the total,
+    floor included: while it is overdrawn the weight is zero.
 
     Parameters
     ----------
@@ -277,19 +259,24 @@ class ExcitationScheduler:
         Tracking premium per step the excitation may cost (None: no cap).
     memory
         Steps over which the premium and the weight are averaged (an exponential mean).
-    share
-        The premium the probing floor may cost, as a share of the plain plan's cost per step
-        (None: no floor, the schedule of :func:`excitation_weight` alone).
+    floor
+        The probing floor as a share of ``rho_max``, in ``(0, 1]`` (None: no floor, the schedule
+        of :func:`excitation_weight` alone).
     """
 
     def __init__(self, rho_max: float, budget: float | None = None, memory: int = 20,
-                 share: float | None = None) -> None:
+                 floor: float | None = None) -> None:
         if isinstance(rho_max, bool) or not isinstance(rho_max, (int, float)) or not (
                 math.isfinite(rho_max) and rho_max >= 0.0):
             raise SettingsError(f"must be a finite number >= 0, got {rho_max!r}", field="rho_j_max")
         self.rho_max = float(rho_max)
         self.budget = None if budget is None else _positive(budget, "excitation_budget")
-        self.share = None if share is None else _positive(share, "excitation_share")
+        if floor is not None:
+            floor = _positive(floor, "excitation_floor")
+            if floor > 1.0:
+                raise SettingsError(f"must be in (0, 1] (a share of rho_max) or None, got {floor!r}",
+                                    field="excitation_floor")
+        self.floor = floor
         self._alpha = 1.0 / max(1, int(memory))
         self.reset()
 
@@ -303,14 +290,6 @@ class ExcitationScheduler:
         self.spent = 0.0
         self.largest = 0.0
         self.steps = 0
-        # the probing floor (excitation_share): its weight (NaN until a first premium is
-        # measured after the declaration), running means of the premium and of rho^2 since the
-        # declaration, and the last `memory` plain costs J(u_plain)
-        self.floor = math.nan
-        self._floor_premium = math.nan
-        self._floor_rho2 = math.nan
-        self._declared = False
-        self._plain_costs: deque[float] = deque(maxlen=max(1, int(round(self._memory))))
 
     def weight(self, diagnosis: Diagnosis | None) -> float:
         """The weight of the next step (``rho_max`` without a diagnosis); call once per step."""
@@ -324,20 +303,12 @@ class ExcitationScheduler:
         at = math.sqrt(self._rho2) if math.isfinite(self._rho2) else None
         rho = excitation_weight(diagnosis, self.rho_max, budget=self.budget,
                                 premium=None if at is None else self._premium, premium_weight=at)
-        # the floor is measured and paid only once a mode is declared (before, the deficit is 1)
-        self._declared = diagnosis.declared is not None
-        if self.share is not None and self._declared:
-            # until the floor is measured, the least weight that is not zero measures it
-            floor = self.floor if self.floor > 0.0 else WEIGHT_CUTOFF * self.rho_max
-            return max(rho, min(floor, self.rho_max))
+        if self.floor is not None and diagnosis.declared is not None:
+            return max(rho, self.floor * self.rho_max)
         return rho
 
-    def record(self, rho: float, premium: float, plain_cost: float | None = None) -> None:
-        """Take the premium ``J(u_applied) - J(u_plain)`` a step with weight ``rho > 0`` paid.
-
-        ``plain_cost`` is the plain plan's own cost ``J(u_plain)`` (constant included) of the
-        same step; with ``excitation_share`` it adapts the probing floor (see the class).
-        """
+    def record(self, rho: float, premium: float) -> None:
+        """Take the premium ``J(u_applied) - J(u_plain)`` a step with weight ``rho > 0`` paid."""
         if not (rho > 0.0 and math.isfinite(rho) and math.isfinite(premium)):
             return
         premium = max(0.0, premium)
@@ -350,30 +321,6 @@ class ExcitationScheduler:
             a = self._alpha
             self._premium += a * (premium - self._premium)
             self._rho2 += a * (rho * rho - self._rho2)
-        if self.share is not None and plain_cost is not None and math.isfinite(plain_cost) and plain_cost > 0.0:
-            self._adapt_floor(rho, premium, float(plain_cost))
-
-    def _adapt_floor(self, rho: float, premium: float, plain_cost: float) -> None:
-        """One step of the floor's estimate, ``c rho_f^2 = share J_plain`` (see the class)."""
-        if not self._declared:
-            return  # before the first declaration the weight is the deficit's (rho_max): nothing to learn
-        share = float(self.share) if self.share is not None else 0.0
-        a = min(1.0, FLOOR_MEMORY_SHARE * self._alpha)
-        if math.isnan(self._floor_premium):
-            self._floor_premium, self._floor_rho2 = premium, rho * rho
-        else:
-            self._floor_premium += a * (premium - self._floor_premium)
-            self._floor_rho2 += a * (rho * rho - self._floor_rho2)
-        self._plain_costs.append(plain_cost)
-        if not self._floor_premium > 0.0:
-            return  # no curvature measured yet
-        curvature = self._floor_premium / self._floor_rho2  # premium ~ c rho^2 (ratio of means)
-        typical = float(np.median(np.fromiter(self._plain_costs, float)))  # the plain cost of a step
-        target = min(self.rho_max, math.sqrt(share * typical / curvature))
-        # from the least weight up, at most a factor FLOOR_STEP per step either way: a floor
-        # estimated in the start's transient (where J(u_plain) is large) does not overspend
-        last = self.floor if self.floor > 0.0 else WEIGHT_CUTOFF * self.rho_max
-        self.floor = min(last * FLOOR_STEP, max(last / FLOOR_STEP, target))
 
     @property
     def premium(self) -> float:

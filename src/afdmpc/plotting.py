@@ -743,9 +743,19 @@ def _panel_grid(fig: Figure, count: int) -> list:
 
 _CURVE_STYLE: Mapping[str, dict[str, Any]] = {
     "rho_j": {"marker": "o", "linestyle": "-", "what": "constant rho_J", "value": "rho_J"},
-    "auto": {"marker": "^", "linestyle": "--", "what": "auto", "value": "budget"},
+    "auto": {"marker": "^", "linestyle": "--", "what": "auto", "value": "floor"},
+    "auto-budget": {"marker": "v", "linestyle": "--", "what": "auto over its budget", "value": "budget"},
     "dither": {"marker": "s", "linestyle": "-", "what": "over amplitude", "value": "amplitude"},
 }
+
+
+def _curve_order(cell: Mapping[str, Any]) -> tuple[bool, float]:
+    """The order of a curve's points: by value; auto without a floor first (a floor of 0), any other
+    point without a value (no cap) last."""
+    value = float(cell["curve_value"])
+    if math.isnan(value):
+        return (cell["curve"] != "auto", 0.0)
+    return (False, value)
 
 
 def _tradeoff_cells(df) -> list[dict[str, Any]]:
@@ -836,7 +846,7 @@ def _tradeoff(df, path: PathLike | None, x_key: str, false_alarm_mtbf: float | N
                     members = dither_points
                     curve = "dither" if len(members) > 1 else "dithered"
                 style = _CURVE_STYLE.get(curve)
-                members = sorted(members, key=lambda c: (math.isnan(c["curve_value"]), c["curve_value"]))
+                members = sorted(members, key=_curve_order)
                 xs, bad_x = _drawable([c[x_key] for c in members])
                 ys, bad_y = _drawable([c[cost_key] for c in members])
                 skipped += bad_x + bad_y
@@ -849,8 +859,9 @@ def _tradeoff(df, path: PathLike | None, x_key: str, false_alarm_mtbf: float | N
                             markersize=5, linewidth=1.3, label=label)
                     for c, x, y in zip([m for m, k in zip(members, keep, strict=True) if k], xs[keep], ys[keep],
                                        strict=True):
-                        if math.isfinite(c["curve_value"]) or c["curve"] == "auto":
-                            text = "no cap" if not math.isfinite(c["curve_value"]) else \
+                        if math.isfinite(c["curve_value"]) or c["curve"] in ("auto", "auto-budget"):
+                            text = ("no floor" if c["curve"] == "auto" else "no cap") \
+                                if not math.isfinite(c["curve_value"]) else \
                                 f"{c['curve_value']:.3g}" + (" (tuned)" if c["curve"] == "dithered" else "")
                             ax.annotate(text, (x, y), textcoords="offset points", xytext=(4, 3),
                                         fontsize="xx-small", color=color)

@@ -93,7 +93,7 @@ error, and the sampling time is given once::
     prior_mode = "normal"            # a mode's name or its index
     # rho_j = "auto"                 # (13)'s weight scheduled from the diagnosis (afdmpc.excitation),
     # excitation_budget = 0.01       #   at most rho_j_max, its tracking premium within this budget;
-    # excitation_share = 50          #   a probing floor: premium 50x a typical plain plan's cost
+    # excitation_floor = 0.25        #   and at least 0.25 rho_j_max once a mode is declared
 
     [diagnosis]                      # optional: any field of afdmpc.diagnosis.DiagnosisSettings
     noise_sigma = 0.005              # noise std of the diagnosis (left out: estimated online)

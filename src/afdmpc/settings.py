@@ -498,11 +498,11 @@ class ControllerSettings:
         ``rho_j = "auto"``: the tracking premium per step the excitation may cost, in the units
         of the cost (4) (``J(u_applied) - J(u_plain)`` over the horizon, a running mean); the
         weight is capped so that the premium stays within it.  None: no cap.
-    excitation_share
-        ``rho_j = "auto"``: a probing floor under the scheduled weight, paid from a relative
-        tracking budget: the premium the floor may cost, as a share of the plain plan's cost
-        ``J(u_plain)`` (0.2: at most 1.2 times; :class:`afdmpc.excitation.ExcitationScheduler`).
-        None (the default): no floor.
+    excitation_floor
+        ``rho_j = "auto"``: a probing floor under the scheduled weight once a mode is declared,
+        as a share of ``rho_j_max`` in ``(0, 1]`` (0.25: the weight is at least ``0.25 rho_j_max``;
+        :class:`afdmpc.excitation.ExcitationScheduler`).  None (the default): no floor, and a
+        certain diagnosis gives the plain controller's inputs.
     diagnosis
         :class:`~afdmpc.diagnosis.DiagnosisSettings` of the diagnosis the controller runs at
         every step (a mapping of its fields is accepted).
@@ -566,7 +566,7 @@ class ControllerSettings:
     soft_penalty: float | None = None
     rho_j_max: float | None = None
     excitation_budget: float | None = None
-    excitation_share: float | None = None
+    excitation_floor: float | None = None
     diagnosis: DiagnosisSettings = field(default_factory=_default_diagnosis)
     method: SolveMethod = SolveMethod.REFINED
     n_draws: int = 50
@@ -613,8 +613,11 @@ class ControllerSettings:
         set_(self, "rho_j_max", number_setting("rho_j_max", self.rho_j_max, optional=True, finite=True, lo=0.0))
         set_(self, "excitation_budget", number_setting("excitation_budget", self.excitation_budget, optional=True,
                                                        finite=True, lo=0.0, strict=True))
-        set_(self, "excitation_share", number_setting("excitation_share", self.excitation_share, optional=True,
+        set_(self, "excitation_floor", number_setting("excitation_floor", self.excitation_floor, optional=True,
                                                       finite=True, lo=0.0, strict=True))
+        if self.excitation_floor is not None and self.excitation_floor > 1.0:
+            raise SettingsError(f"must be in (0, 1] (a share of rho_j_max) or None, got {self.excitation_floor!r}",
+                                field="excitation_floor")
         set_(self, "diagnosis", _diagnosis_setting(self.diagnosis))
         solver = SolverSettings(method=self.method, n_draws=self.n_draws, seed=self.seed,
                                 sdp_solver=self.sdp_solver, time_budget_ms=self.time_budget_ms,

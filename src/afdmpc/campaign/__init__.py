@@ -44,7 +44,7 @@ switch, the false alarms.
 Settings and curves
 -------------------
 A cell is a controller with one setting at one noise level: constant rho_J (one per value of
-``rho_j``), ``rho_j="auto"`` (one per value of ``budgets``), the dithered controller at its tuned
+``rho_j``), ``rho_j="auto"`` (one per value of ``floors``, or of ``budgets``), the dithered controller at its tuned
 (or given) amplitude and at every amplitude of ``dither_amplitudes``.  The columns ``curve`` and
 ``curve_value`` place each run on its trade-off curve (:data:`CURVES`).  ``fault_free=True``
 runs only the scenario's first phase: with ``steps``, long fault-free runs that measure the

@@ -49,7 +49,7 @@ METRICS: tuple[str, ...] = tuple(name for name, kind in METRIC_FIELDS.items() if
 _PARAMETER_COLUMNS: dict[str, str] = {
     "key": "text", "controller": "text", "rho_j": "float", "noise": "float", "run": "int", "seed": "int",
     "steps": "int", "dither_amplitude": "float", "curve": "text", "curve_value": "float",
-    "excitation_budget": "float",
+    "excitation_budget": "float", "excitation_floor": "float",
 }
 
 # Per switch of the run, in the order of the switches (values joined by ";"): the mode switched

@@ -40,7 +40,8 @@ def _label(controller: str, rho: float) -> str:
 
 def cell_label(row: Mapping[str, Any]) -> str:
     """The name of a cell's setting: ``plain``, ``dithered (a=0.2)`` (tuned or given), ``dithered (a=0.1)``,
-    ``discriminating (rho_J=0.3)``, ``discriminating (auto)``, ``discriminating (auto, budget=0.5)``."""
+    ``discriminating (rho_J=0.3)``, ``discriminating (auto)``, ``discriminating (auto, budget=0.5)``,
+    ``discriminating (auto, floor=0.25)``."""
     controller = str(row.get("controller", ""))
     curve = str(row.get("curve", "") or controller)
     value = row.get("curve_value", math.nan)
@@ -52,6 +53,8 @@ def cell_label(row: Mapping[str, Any]) -> str:
     if curve == "rho_j":
         return f"{controller} (rho_J={value:.3g})" if math.isfinite(value) else controller
     if curve == "auto":
+        return f"{controller} (auto, floor={value:.3g})" if math.isfinite(value) else f"{controller} (auto)"
+    if curve == "auto-budget":
         return f"{controller} (auto, budget={value:.3g})" if math.isfinite(value) else f"{controller} (auto)"
     return controller
 
@@ -102,7 +105,7 @@ FIGURES = (
      "Each panel is a noise level (rows) and a tracking cost (left: the fault-free phase, right: the whole "
      "run), both relative to the plain controller on the same runs; x is the median delay over the switches. "
      "Lower left is better: a curve is one way of buying detection with tracking (constant rho_J over its "
-     "values, the dither over its amplitude, auto over its budget), a point is a single setting."),
+     "values, the dither over its amplitude, auto over its floor or budget), a point is a single setting."),
     ("tradeoff_false_alarms", "Tracking cost against false alarms",
      "The same costs against the false alarms per 10,000 fault-free samples (symlog axis: 0 is drawn); the "
      "dashed line is the diagnosis's target. Left of the line, the diagnosis keeps its promise."),

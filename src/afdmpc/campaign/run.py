@@ -30,7 +30,9 @@ def _controller_fields() -> frozenset[str]:
 
 def _default_curve(p: RunParams) -> str:
     if p.controller == ControllerKind.DISCRIMINATING.value:
-        return "auto" if p.rho_j == AUTO else "rho_j"
+        if p.rho_j != AUTO:
+            return "rho_j"
+        return "auto-budget" if p.excitation_budget is not None and p.excitation_floor is None else "auto"
     return p.controller
 
 
@@ -88,6 +90,8 @@ def run_one(params: RunParams | Mapping[str, Any]) -> dict[str, Any]:
         changes["diagnosis"] = diagnosis
     if p.excitation_budget is not None:
         changes["excitation_budget"] = float(p.excitation_budget)
+    if p.excitation_floor is not None:
+        changes["excitation_floor"] = float(p.excitation_floor)
     settings = scenario.controller.replace(**changes)
     traj = simulate(scenario, settings, steps=steps, noise_sigma=float(p.noise), seed=int(p.seed))
     warmup = int(round(scenario.warmup / scenario.Ts))
@@ -109,6 +113,8 @@ def run_one(params: RunParams | Mapping[str, Any]) -> dict[str, Any]:
     elif curve == "rho_j":
         curve_value = rho_value
     elif curve == "auto":
+        curve_value = math.nan if p.excitation_floor is None else float(p.excitation_floor)
+    elif curve == "auto-budget":
         curve_value = math.nan if p.excitation_budget is None else float(p.excitation_budget)
     else:
         curve_value = math.nan
@@ -124,6 +130,7 @@ def run_one(params: RunParams | Mapping[str, Any]) -> dict[str, Any]:
         "curve": curve,
         "curve_value": curve_value,
         "excitation_budget": math.nan if p.excitation_budget is None else float(p.excitation_budget),
+        "excitation_floor": math.nan if p.excitation_floor is None else float(p.excitation_floor),
         **metrics,
         "switch_modes": cell([sw.mode for sw in switches]),
         "switch_delays": cell([sw.detection_delay for sw in switches]),

@@ -501,7 +501,7 @@ def combine_campaigns(out_dirs: Sequence[str | os.PathLike], into: str | os.Path
         seed=first.seed, steps=first.steps, dither_kind=first.dither_kind, n_draws=first.n_draws,
         diagnosis=first.diagnosis, fault_free=first.fault_free,
         dither_amplitudes=union(a for s in specs for a in s.dither_amplitudes),
-        budgets=union(b for s in specs for b in s.budgets))
+        budgets=union(b for s in specs for b in s.budgets), floors=union(f for s in specs for f in s.floors))
     dither: dict[float, dict[str, Any]] = {}
     for record, spec in records:
         if "dithered" in spec.controllers:

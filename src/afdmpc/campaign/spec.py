@@ -173,11 +173,12 @@ def merged_diagnosis(scenario, overrides: Mapping[str, Any] | Iterable[tuple[str
 
 
 def run_key(controller: str, rho_j: float | str | None, noise: float, run: int, *,
-            amplitude: float | None = None, budget: float | None = None) -> str:
+            amplitude: float | None = None, budget: float | None = None, floor: float | None = None) -> str:
     """The stable key of a run, e.g. ``discriminating/rho_j=default/noise=0.005/run=3``.
 
     A run of the dither sweep has ``dithered/amplitude=0.1/...``, a run of ``rho_j="auto"`` with
-    an excitation budget ``discriminating/rho_j=auto/budget=0.5/...``.
+    an excitation budget ``discriminating/rho_j=auto/budget=0.5/...``, with a probing floor
+    ``discriminating/rho_j=auto/floor=0.25/...``.
     """
     parts = [str(controller)]
     if controller == ControllerKind.DISCRIMINATING.value:
@@ -185,6 +186,8 @@ def run_key(controller: str, rho_j: float | str | None, noise: float, run: int, 
         parts.append("rho_j=" + text)
         if budget is not None:
             parts.append(f"budget={float(budget)!r}")
+        if floor is not None:
+            parts.append(f"floor={float(floor)!r}")
     if controller == ControllerKind.DITHERED.value and amplitude is not None:
         parts.append(f"amplitude={float(amplitude)!r}")
     parts += [f"noise={float(noise)!r}", f"run={int(run)}"]
@@ -193,9 +196,10 @@ def run_key(controller: str, rho_j: float | str | None, noise: float, run: int, 
 
 #: The trade-off curves a run can belong to (column ``curve`` of the results): the plain point, the
 #: tuned dither (a point of the dither curve), the dither sweep over its amplitude, constant rho_J
-#: over its value, and ``rho_j="auto"`` over its excitation budget.  Other controllers are points
-#: named after themselves.
-CURVES = ("plain", "dithered", "dither", "rho_j", "auto")
+#: over its value, ``rho_j="auto"`` over its probing floor (``auto``; a point without one) and
+#: over its excitation budget where it has a budget and no floor (``auto-budget``).  Other
+#: controllers are points named after themselves.
+CURVES = ("plain", "dithered", "dither", "rho_j", "auto", "auto-budget")
 
 
 @dataclass(frozen=True)
@@ -212,18 +216,23 @@ class Group:
         The dither amplitude of a run of the dither sweep (None: the tuned or given amplitude).
     budget
         The excitation budget of ``rho_j="auto"`` (None: none).
+    floor
+        The probing floor of ``rho_j="auto"``, a share of ``rho_j_max`` (None: none).
     """
 
     controller: str
     rho_j: float | str | None = None
     amplitude: float | None = None
     budget: float | None = None
+    floor: float | None = None
 
     @property
     def curve(self) -> str:
         """The trade-off curve of the group (:data:`CURVES`)."""
         if self.controller == ControllerKind.DISCRIMINATING.value:
-            return "auto" if self.rho_j == AUTO else "rho_j"
+            if self.rho_j != AUTO:
+                return "rho_j"
+            return "auto-budget" if self.budget is not None and self.floor is None else "auto"
         if self.controller == ControllerKind.DITHERED.value:
             return "dithered" if self.amplitude is None else "dither"
         return self.controller
@@ -259,6 +268,8 @@ class RunParams:
         The trade-off curve of the run's group (:data:`CURVES`; empty: from the controller).
     excitation_budget
         The excitation budget of ``rho_j="auto"`` (None: none).
+    excitation_floor
+        The probing floor of ``rho_j="auto"`` (None: none).
     diagnosis
         The diagnosis settings (pairs of :class:`~afdmpc.diagnosis.DiagnosisSettings` field and
         value; empty: the defaults).
@@ -283,6 +294,7 @@ class RunParams:
     campaign_run: bool = False
     curve: str = ""
     excitation_budget: float | None = None
+    excitation_floor: float | None = None
     diagnosis: tuple[tuple[str, Any], ...] = ()
     fault_free: bool = False
 
@@ -361,6 +373,9 @@ class CampaignSpec:
     excitation_budget
         The excitation budget of every ``rho_j="auto"`` run when ``budgets`` is empty (the
         controller setting ``excitation_budget``); None: the scenario's.
+    excitation_floor
+        The probing floor of every ``rho_j="auto"`` run when ``floors`` is empty (the controller
+        setting ``excitation_floor``, a share of ``rho_j_max`` in ``(0, 1]``); None: the scenario's.
     dither_amplitudes
         A sweep of the dithered controller over its amplitude, one set of runs per value (in
         addition to the tuned or given amplitude ``dither``); needs ``"dithered"`` among the
@@ -368,7 +383,12 @@ class CampaignSpec:
     budgets
         A sweep of ``rho_j="auto"`` over its excitation budget (the controller setting
         ``excitation_budget``), one set of runs per value instead of one unbudgeted set; needs
-        ``"auto"`` in ``rho_j``.  The points of the auto curve of the trade-off plots.
+        ``"auto"`` in ``rho_j``.  The points of the auto curve of the trade-off plots (unless
+        ``floors`` is given).
+    floors
+        A sweep of ``rho_j="auto"`` over its probing floor (the controller setting
+        ``excitation_floor``), one set of runs per value; needs ``"auto"`` in ``rho_j``.  The
+        points of the auto curve of the trade-off plots.  Not together with ``budgets``.
     fault_free
         Run only the scenario's first plant phase (a fault-free run: it measures false alarms
         and tracking).  With ``steps``, a campaign of long fault-free runs of any scenario.
@@ -386,11 +406,13 @@ class CampaignSpec:
     n_draws: int | None = None
     diagnosis: Mapping[str, Any] | None = None
     excitation_budget: float | None = None
+    excitation_floor: float | None = None
     pilot_runs: int = 8
     tune_iterations: int = 12
     tune_statistic: str = "median"
     dither_amplitudes: tuple[float, ...] = ()
     budgets: tuple[float, ...] = ()
+    floors: tuple[float, ...] = ()
     fault_free: bool = False
 
     def __post_init__(self) -> None:
@@ -468,6 +490,23 @@ class CampaignSpec:
                 raise SettingsError("the controller settings have no excitation_budget in this version",
                                     field="excitation_budget")
             set_(self, "excitation_budget", float(b))
+        set_(self, "floors", float_tuple("floors", self.floors, allow_empty=True))
+        if any(not 0.0 < f <= 1.0 for f in self.floors):
+            raise SettingsError(f"every floor must be in (0, 1] (a share of rho_j_max), got {list(self.floors)}",
+                                field="floors")
+        if self.floors:
+            if AUTO not in self.rho_j or ControllerKind.DISCRIMINATING.value not in self.controllers:
+                raise SettingsError("a sweep of probing floors needs 'auto' in rho_j and 'discriminating' "
+                                    "among the controllers", field="floors")
+            if self.budgets:
+                raise SettingsError("sweep either the excitation budget or the probing floor of auto, not both",
+                                    field="floors")
+        if self.excitation_floor is not None:
+            f: Any = self.excitation_floor
+            if isinstance(f, bool) or not isinstance(f, (int, float, np.integer, np.floating)) \
+                    or not math.isfinite(f) or not 0.0 < f <= 1.0:
+                raise SettingsError(f"expected a number in (0, 1] or None, got {f!r}", field="excitation_floor")
+            set_(self, "excitation_floor", float(f))
         if not isinstance(self.fault_free, (bool, np.bool_)):
             raise SettingsError(f"expected True or False, got {self.fault_free!r}", field="fault_free")
         set_(self, "fault_free", bool(self.fault_free))
@@ -518,12 +557,12 @@ class CampaignSpec:
         for c in self.controllers:
             if c == ControllerKind.DISCRIMINATING.value:
                 for r in self.rho_values:
-                    if r == AUTO and self.budgets:
-                        out.extend(Group(c, r, budget=b) for b in self.budgets)
-                    elif r == AUTO and self.excitation_budget is not None:
-                        out.append(Group(c, r, budget=self.excitation_budget))
-                    else:
+                    if r != AUTO:
                         out.append(Group(c, r))
+                        continue
+                    budgets = self.budgets or (self.excitation_budget,)
+                    floors = self.floors or (self.excitation_floor,)
+                    out.extend(Group(c, r, budget=b, floor=f) for b in budgets for f in floors)
             elif c == ControllerKind.DITHERED.value:
                 out.append(Group(c))
                 out.extend(Group(c, amplitude=a) for a in self.dither_amplitudes)
@@ -557,10 +596,12 @@ class CampaignSpec:
         """The parameters of one run (``group``: its set of runs; default: the controller's plain one)."""
         group = Group(controller, rho) if group is None else group
         return RunParams(
-            key=run_key(controller, rho, noise, run, amplitude=group.amplitude, budget=group.budget),
+            key=run_key(controller, rho, noise, run, amplitude=group.amplitude, budget=group.budget,
+                        floor=group.floor),
             scenario=self.scenario, scenario_text=text,
             controller=controller, rho_j=rho, noise=float(noise), run=int(run), seed=self.seed + int(run),
             steps=self.steps, dither_amplitude=float(amplitude), dither_kind=self.dither_kind,
             n_draws=self.n_draws, campaign_run=campaign_run, curve=group.curve, excitation_budget=group.budget,
+            excitation_floor=group.floor,
             diagnosis=tuple((self.diagnosis or {}).items()), fault_free=self.fault_free,
         )
