@@ -80,6 +80,19 @@ def test_prediction_variance_matches_monte_carlo(observed):
     assert q > model.D_d**2  # the fitted state adds its leverage
 
 
+@pytest.mark.parametrize("n", [1, 2, 3, 5])
+def test_prediction_variance_of_an_identity_disturbance_is_the_general_formula_bit_for_bit(n):
+    # H_L = I (E = 0, D_d = 1) with a complete window takes a shortcut (no QR of H_L, no lifting of
+    # G_L and H_L); an all-true mask takes the general formula: the same value, bit for bit
+    rng = np.random.default_rng(n)
+    models = [afdmpc.pitch_actuator(rng.uniform(0.05, 2.0), rng.uniform(1.0, 40.0), TS) for _ in range(20)]
+    models += [LTIModel(rng.normal(size=(n, n)) * rng.uniform(0.1, 1.5) / math.sqrt(n), rng.normal(size=n),
+                        rng.normal(size=n), 0.0, np.zeros(n), 1.0, 0.1) for _ in range(40)]
+    for model in models:
+        for L in (1, 2, 3, 5, 10, 20):
+            assert prediction_variance(model, L) == prediction_variance(model, L, np.ones(L, dtype=bool))
+
+
 def test_prediction_variance_is_infinite_without_the_state():
     assert prediction_variance(NORMAL, 1) == math.inf  # one sample cannot fix two states
     assert math.isfinite(prediction_variance(NORMAL, 2))

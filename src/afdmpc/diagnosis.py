@@ -359,6 +359,10 @@ def prediction_variance(model: LTIModel, window: int, observed: ArrayLike | None
     L = int(window)
     if L < 1:
         raise ProblemError(f"must be at least 1, got {window}", field="window")
+    if observed is None and model.D_d == 1.0 and model.B.ndim == 1 and not model.E.any():
+        q = _identity_disturbance_variance(model, L)
+        if q is not None:
+            return q
     lifted = model.lift(L, warn=False)
     if observed is None:
         mask = np.ones(L, dtype=bool)
@@ -387,6 +391,49 @@ def prediction_variance(model: LTIModel, window: int, observed: ArrayLike | None
         g = g + (model.C @ P_d) @ (np.eye(L) - Q @ Q.T + QU @ QU.T)
     with np.errstate(over="ignore"):  # a D_d near the float limit: an infinite variance, like the case above
         return float(np.square(np.float64(model.D_d)) + g @ g)
+
+
+#: The LAPACK SVD of :func:`_identity_disturbance_variance` and its workspace size per shape.
+_GESDD, _GESDD_LWORK = scipy.linalg.get_lapack_funcs(("gesdd", "gesdd_lwork"), (np.zeros((1, 1)),))
+_GESDD_WORK: dict[tuple[int, int], int] = {}
+
+
+def _identity_disturbance_variance(model: LTIModel, L: int) -> float | None:
+    """:func:`prediction_variance` of a SISO model with ``H_L = I`` (``E = 0``, ``D_d = 1``), complete window.
+
+    The same value bit for bit, without what the general formula spends on ``H_L = I``: the QR
+    of ``H_L' = I`` is ``Q = R = I`` exactly (every Householder reflector is the identity), so
+    ``W = F_L`` and ``g' = -C A^L W^+``; ``F_L`` and ``A^L`` come from one loop of the products
+    that :meth:`~afdmpc.models.LTIModel.lift` and the general path form, and the SVD is the same
+    LAPACK routine called directly.  None where the general path must decide (an SVD that fails,
+    a non-finite product).
+    """
+    A, C = model.A, model.C
+    n = A.shape[0]
+    if L < n:
+        return math.inf
+    F = np.empty((L, n))
+    power = np.eye(n)
+    for k in range(L):  # ndarray.dot: the BLAS call of ``@`` (bit for bit) at half the overhead
+        F[k] = C.dot(power)
+        power = power.dot(A)
+    lwork = _GESDD_WORK.get((L, n))
+    if lwork is None:
+        work, info = _GESDD_LWORK(L, n, compute_uv=1, full_matrices=0)
+        if info != 0:
+            return None
+        lwork = _GESDD_WORK.setdefault((L, n), max(int(work.real), 1))
+    U, s, Vt, info = _GESDD(F, compute_uv=1, lwork=lwork, full_matrices=0)
+    if info != 0 or not math.isfinite(s.sum()):
+        return None
+    if s.size < n or not s[0] > 0.0 or s[-1] <= L * _EPS * s[0]:
+        return math.inf
+    W_pinv = Vt.T.dot(U.T / s[:, None])
+    g = -(C.dot(power).dot(W_pinv))
+    gg = g.dot(g)
+    if not math.isfinite(gg):
+        return None
+    return float(np.square(np.float64(1.0)) + gg)
 
 
 def _vector(value: Any, count: int) -> NDArray[np.float64]:
