@@ -369,6 +369,30 @@ def test_family_builds_models_with_their_parameter():
         ModelFamily(pitch_actuator, ())
 
 
+def test_family_model_is_the_checked_constructors_field_by_field():
+    # the pitch family builds its models without the constructor's checks: the same model
+    family = pitch_actuator_family(TS, name="pitch")
+    for theta in (FAULT, NORMAL, (1.7, 30.0), (0.05, 2.0)):
+        fast = family(np.array(theta))
+        point = family.builder.point(np.array(theta))
+        checked = LTIModel(point.A, point.B, point.C, point.D, point.E, point.D_d, TS, name="pitch",
+                           theta=tuple(theta), coordinates=fast.coordinates)
+        for name in ("A", "B", "C", "E"):
+            a, b = getattr(fast, name), getattr(checked, name)
+            assert a.shape == b.shape and a.dtype == b.dtype and not a.flags.writeable
+            np.testing.assert_array_equal(a, b)
+        for a, b in zip(fast.matrices, checked.matrices, strict=True):
+            assert a.shape == b.shape and not a.flags.writeable
+            np.testing.assert_array_equal(a, b)
+        for name in ("D", "D_d", "Ts", "name", "theta", "coordinates"):
+            assert getattr(fast, name) == getattr(checked, name)
+            assert type(getattr(fast, name)) is type(getattr(checked, name))
+        assert fast.matrices.A is fast.A and fast.is_siso and fast.disturbance_is_identity
+        lifted, reference = fast.lift(6), checked.lift(6)
+        np.testing.assert_array_equal(lifted.F, reference.F)
+        np.testing.assert_array_equal(lifted.G, reference.G)
+
+
 def test_mode_validation():
     family = pitch_actuator_family(TS)
     vicinity = Mode.vicinity("normal", family, NORMAL, 1.0)

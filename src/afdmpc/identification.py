@@ -253,6 +253,15 @@ def _ball_lsq(factors: SVDFactors, e: NDArray[np.float64], radius: float) -> Bal
     return BallLSQ(*_ball_lsq_parts(factors, e, radius))
 
 
+def _ball_lsq_fast(factors: SVDFactors, e: NDArray[np.float64], radius: float) -> BallLSQ:
+    """:func:`_ball_lsq` without the frozen ``__init__`` (the vicinity search's many fits)."""
+    x, residual, active, multiplier, residual_vector = _ball_lsq_parts(factors, e, radius)
+    solution = object.__new__(BallLSQ)
+    solution.__dict__.update(x=x, residual=residual, active=active, multiplier=multiplier,
+                             residual_vector=residual_vector)
+    return solution
+
+
 def _ball_lsq_parts(factors: SVDFactors, e: NDArray[np.float64],
                     radius: float) -> tuple[NDArray[np.float64], float, bool, float, NDArray[np.float64]]:
     """:func:`_ball_lsq` as the tuple ``(x, residual, active, multiplier, residual_vector)`` (the per-step path).
@@ -463,12 +472,13 @@ def _propagators(model: LTIModel, L: int) -> tuple[NDArray, NDArray, NDArray | N
     n = model.n_states
     P_u = np.empty((n, L))
     P_d = np.empty((n, L)) if not model.disturbance_is_static else None
+    A, B, E = model.A, model.B, model.E
     power = np.eye(n)  # A^{L-1-k}, built from k = L-1 down
-    for k in range(L - 1, -1, -1):
-        P_u[:, k] = power @ model.B
+    for k in range(L - 1, -1, -1):  # ndarray.dot: the BLAS call of ``@`` (bit for bit), less overhead
+        P_u[:, k] = power.dot(B)
         if P_d is not None:
-            P_d[:, k] = power @ model.E
-        power = power @ model.A
+            P_d[:, k] = power.dot(E)
+        power = power.dot(A)
     return power, P_u, P_d
 
 
@@ -1138,7 +1148,7 @@ def _warm_start(previous: Identification | None, n: int, mode: Mode) -> NDArray 
     if previous is None or previous.N <= n or previous.thetas[n] is None or mode.family is None:
         return None
     theta = np.asarray(previous.thetas[n], dtype=float)
-    if theta.shape != (mode.family.n_parameters,) or not np.all(np.isfinite(theta)):
+    if theta.shape != (mode.family.n_parameters,) or not np.isfinite(theta).all():
         return None
     return theta
 
@@ -1311,7 +1321,12 @@ def _ball_model_step(Q: NDArray, kappa: NDArray, mu: float, offset: NDArray, g: 
             y = np.zeros_like(y)
         else:
             k_shifted = k + shift
-            lam = _secular_root_small(k_shifted.tolist(), beta.tolist(), radius, norm)
+            if k_shifted.shape[0] == 2:
+                k0, k1 = k_shifted.tolist()
+                b0, b1 = beta.tolist()
+                lam = _secular_root_pair(k0, k1, b0, b1, radius, norm)
+            else:
+                lam = _secular_root_small(k_shifted.tolist(), beta.tolist(), radius, norm)
             y = beta / (k_shifted + lam)
             norm_y = math.sqrt(y.dot(y))
             if norm_y > 0.0:
@@ -1352,6 +1367,38 @@ def _secular_root_small(s2: list[float], a: list[float], radius: float, norm_ls:
     return lam
 
 
+def _secular_root_pair(s0: float, s1: float, a0: float, a1: float, radius: float, norm_ls: float) -> float:
+    """:func:`_secular_root_small` of two parameters (the same operations in the same order, bit for bit)."""
+    inverse_radius = 1.0 / radius
+    lower = 0.0
+    upper = math.sqrt(a0 * a0 + a1 * a1) * inverse_radius
+    lam = 0.0
+    f = 1.0 / norm_ls - inverse_radius
+    y0, y1 = a0 / s0, a1 / s1
+    tol = 4.0 * _EPS
+    for _ in range(200):
+        q0, q1 = y0 * y0, y1 * y1
+        phi = q0 + q1
+        derivative = (q0 / (s0 + lam) + q1 / (s1 + lam)) / (phi * math.sqrt(phi))
+        if f < 0.0:
+            if lam > lower:
+                lower = lam
+        elif lam < upper:
+            upper = lam
+        step = -f / derivative if derivative > 0.0 else math.inf
+        candidate = lam + step
+        if not (lower <= candidate <= upper) or not math.isfinite(candidate):
+            candidate = 0.5 * (lower + upper)
+        if f == 0.0 or abs(step) <= tol * lam or upper - lower <= tol * upper:
+            if lower <= candidate <= upper:
+                lam = candidate
+            break
+        lam = candidate
+        y0, y1 = a0 / (s0 + lam), a1 / (s1 + lam)
+        f = 1.0 / math.sqrt(y0 * y0 + y1 * y1) - inverse_radius
+    return lam
+
+
 def _secant_update(S: NDArray, s: NDArray, y_sharp: NDArray) -> NDArray:
     r"""The symmetric rank-one secant update of ``S ~ sum_i r_i Hess r_i`` (structured as in NL2SOL).
 
@@ -1366,7 +1413,7 @@ def _secant_update(S: NDArray, s: NDArray, y_sharp: NDArray) -> NDArray:
     if not abs(ds) > 1e-8 * math.sqrt(float(d.dot(d)) * float(s.dot(s))) or not math.isfinite(ds):
         return S
     updated = S + np.outer(d, d) / ds
-    return updated if np.all(np.isfinite(updated)) else S
+    return updated if np.isfinite(updated).all() else S
 
 
 def _difference_jacobian(evaluate, theta: NDArray, r: NDArray) -> NDArray | None:
@@ -1421,7 +1468,10 @@ def _search_svd(W: NDArray[np.float64]) -> SVDFactors:
     if info != 0 or not math.isfinite(s.sum()):  # (a sum that overflows takes the same path, to the same result)
         return _svd_factors(W)  # with its fallback to gesvd
     rank = int(np.count_nonzero(s > max(m, n) * _EPS * s[0])) if s[0] > 0.0 else 0
-    return SVDFactors(W, np.ascontiguousarray(U[:, :rank]), s[:rank].copy(), np.ascontiguousarray(Vt[:rank]))
+    U, Vt = np.ascontiguousarray(U[:, :rank]), np.ascontiguousarray(Vt[:rank])
+    factors = object.__new__(SVDFactors)  # SVDFactors(W, U, s, Vt) without the frozen __init__
+    factors.__dict__.update(W=W, U=U, s=s[:rank].copy(), Vt=Vt, Ut=U.T, V=Vt.T)
+    return factors
 
 
 def _point_lifting(point: Any, L: int, derivatives: bool) -> tuple[NDArray, NDArray]:
@@ -1456,7 +1506,7 @@ def _point_lifting(point: Any, L: int, derivatives: bool) -> tuple[NDArray, NDAr
     R = np.empty((L, q * n))
     R[0] = R0
     for k in range(1, L):
-        np.dot(R[k - 1], A_hat, out=R[k])
+        R[k - 1].dot(A_hat, out=R[k])
     g = np.zeros((q, L + 1))  # the appended zero fills the Toeplitz matrix above its diagonal
     g[:, 0] = g0
     g[:, 1:L] = (R[:-1] @ M).T
@@ -1466,7 +1516,7 @@ def _point_lifting(point: Any, L: int, derivatives: bool) -> tuple[NDArray, NDAr
 def _static_disturbance(point: Any) -> float:
     """``D_d`` of a point whose ``H_L = D_d I`` (``E = 0``); raises ModelError otherwise."""
     D_d = float(point.D_d)
-    if np.any(point.E) or D_d == 0.0:
+    if _nonzero(point.E) or D_d == 0.0:
         raise ModelError("the fast path of a vicinity needs a static disturbance model (E = 0, D_d != 0)")
     return D_d
 
@@ -1477,10 +1527,23 @@ def _point_window_data(point: Any, L: int) -> tuple[_WindowData, tuple[NDArray, 
     And, when the point has derivatives, :func:`_point_derivatives` from the same lifting.
     """
     D_d = _static_disturbance(point)
-    derivatives = point.dA is not None and not (np.any(point.dE) or np.any(point.dD_d))
+    derivatives = point.dA is not None and not (_nonzero(point.dE) or _nonzero(point.dD_d))
     F, G = _whitened_lifting(point, L, derivatives, D_d)
-    data = _WindowData(None, D_d, G[0], _search_svd(F[0]), None, None, None)
+    data = _search_window_data(D_d, G[0], _search_svd(F[0]))
     return data, ((F[1:], G[1:]) if derivatives else None)
+
+
+def _nonzero(array: Any) -> bool:
+    """``np.any(array)`` (the method where it is an ndarray: the per-point path)."""
+    return bool(array.any()) if type(array) is np.ndarray else bool(np.any(array))
+
+
+def _search_window_data(D_d: float, HiG: NDArray[np.float64], factors: SVDFactors) -> _WindowData:
+    """``_WindowData(None, D_d, HiG, factors, None, None, None)`` without the frozen ``__init__``."""
+    data = object.__new__(_WindowData)
+    data.__dict__.update(H_fortran=None, D_d=D_d, HiG=HiG, factors=factors, A_power=None, P_u=None, P_d=None,
+                         solver=None)
+    return data
 
 
 def _point_derivatives(point: Any, L: int) -> tuple[NDArray, NDArray] | None:
@@ -1490,7 +1553,7 @@ def _point_derivatives(point: Any, L: int) -> tuple[NDArray, NDArray] | None:
     (``dE`` or ``dD_d`` nonzero).
     """
     D_d = _static_disturbance(point)
-    if point.dA is None or np.any(point.dE) or np.any(point.dD_d):
+    if point.dA is None or _nonzero(point.dE) or _nonzero(point.dD_d):
         return None
     F, G = _whitened_lifting(point, L, True, D_d)
     return F[1:], G[1:]
@@ -1515,12 +1578,12 @@ def _fit_point(data: _WindowData, u: NDArray, y: NDArray, observed: NDArray | No
     if observed is None:
         factors = data.factors
         e = y / data.D_d if data.D_d != 1.0 else y.copy()
-        e -= data.HiG @ u
+        e -= data.HiG.dot(u)
     else:
         factors = _search_svd(data.factors.W[observed])
         e = y[observed] / data.D_d
-        e -= data.HiG[observed] @ u
-    solution = _ball_lsq(factors, e, rho_x)
+        e -= data.HiG[observed].dot(u)
+    solution = _ball_lsq_fast(factors, e, rho_x)
     r = solution.residual_vector
     if observed is None:
         d = r

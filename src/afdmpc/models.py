@@ -576,6 +576,27 @@ class LTIModel:
         return state
 
 
+def _siso_model(A: NDArray[np.float64], B: NDArray[np.float64], C: NDArray[np.float64], D: float,
+                E: NDArray[np.float64], D_d: float, Ts: float, name: str, theta: tuple[float, ...] | None,
+                coordinates: str | None) -> LTIModel:
+    """``LTIModel(A, B, C, D, E, D_d, Ts, name=name, theta=theta, coordinates=coordinates)`` of data known valid.
+
+    For a family's builder, whose matrices are finite by construction: float arrays ``A`` (n, n),
+    ``B, C, E`` (n,), float ``D``, ``D_d != 0`` and ``Ts > 0``, a tuple of floats ``theta``.  The
+    same model, field by field, as the checked constructor makes (read-only copies, the 2-d forms
+    of :attr:`LTIModel.matrices`), without the checks.
+    """
+    n = A.shape[0]
+    model = object.__new__(LTIModel)
+    A_ro, B_ro, C_ro, E_ro = _readonly(A), _readonly(B), _readonly(C), _readonly(E)
+    matrices = StateSpaceMatrices(A_ro, _readonly(B_ro.reshape(n, 1)), _readonly(C_ro.reshape(1, n)),
+                                  _readonly(np.array([[D]])), _readonly(E_ro.reshape(n, 1)),
+                                  _readonly(np.array([[D_d]])))
+    model.__dict__.update(A=A_ro, B=B_ro, C=C_ro, D=float(D), E=E_ro, D_d=float(D_d), Ts=Ts, name=name,
+                          theta=theta, coordinates=coordinates, _lift_cache={}, _matrices=matrices)
+    return model
+
+
 def _window_length(L: Any) -> int:
     if isinstance(L, bool) or not isinstance(L, int | np.integer) or L < 0:
         raise ModelError(f"L: the window length must be an integer >= 0, got {L!r}")
@@ -1590,9 +1611,12 @@ class _PitchBuilder(functools.partial):
     def __call__(self, theta: NDArray[np.float64]) -> LTIModel:
         """``pitch_actuator(theta[0], theta[1], Ts, name)``, from its fast path (the same matrices bit for bit)."""
         point = _pitch_point(theta[0], theta[1], self.keywords["Ts"], False)
-        return LTIModel(point.A, point.B, point.C, point.D, point.E, point.D_d, self.keywords["Ts"],
-                        name=self.keywords["name"], theta=(float(point.theta[0]), float(point.theta[1])),
-                        coordinates=PITCH_COORDINATES)
+        Ts, name = self.keywords["Ts"], self.keywords["name"]
+        if type(Ts) is float and type(name) is str:  # always, unless the builder was made by hand
+            return _siso_model(point.A, point.B, point.C, point.D, point.E, point.D_d, Ts, name,
+                               (float(point.theta[0]), float(point.theta[1])), PITCH_COORDINATES)
+        return LTIModel(point.A, point.B, point.C, point.D, point.E, point.D_d, Ts, name=name,
+                        theta=(float(point.theta[0]), float(point.theta[1])), coordinates=PITCH_COORDINATES)
 
     def point(self, theta: NDArray[np.float64], derivatives: bool = False) -> FamilyPoint:
         return _pitch_point(theta[0], theta[1], self.keywords["Ts"], derivatives)
