@@ -742,7 +742,7 @@ class Diagnoser:
     def _errors(self, ident: Identification, y: float, u: float) -> NDArray[np.float64] | None:
         errors = np.empty(self._N)
         for n, (model, x_hat) in enumerate(zip(ident.models, ident.x_hats, strict=True)):
-            e = y - float(model.C @ x_hat) - model.D * u
+            e = y - float(model.C.dot(x_hat)) - model.D * u  # ndarray.dot: the BLAS call of ``@``
             if not math.isfinite(e):
                 return None
             errors[n] = e
@@ -979,12 +979,14 @@ class Diagnoser:
                 misfit=self._misfit,
             )
         sigma, _ = self._noise_level()
-        return Diagnosis(
+        diagnosis = object.__new__(Diagnosis)  # Diagnosis(...) of every field, without the frozen __init__
+        diagnosis.__dict__.update(
             sample=self._sample, probabilities=self._p, declared=self._declared,
             declared_since=self._since, noise_sigma=sigma, statistics=self._stat,
             threshold=self.threshold, prediction_errors=errors, scaled_errors=z, updated=updated,
             misfit=self._misfit,
         )
+        return diagnosis
 
     def current(self) -> Diagnosis:
         """The diagnosis as it stands (the prior after :meth:`reset`), without taking a sample."""

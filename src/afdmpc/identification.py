@@ -82,7 +82,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, cast
 
 import numpy as np
@@ -990,7 +990,8 @@ class Identifier:
             if evaluated is not None:
                 best_model, best_fit = evaluated
         try:
-            f_floor = 1e-14 * (1.0 + float(np.linalg.norm(y if observed is None else y[observed])))
+            y_o = y if observed is None else y[observed]
+            f_floor = 1e-14 * (1.0 + math.sqrt(y_o.dot(y_o)))  # numpy's norm of a vector, bit for bit
             best_theta, best_model, best_fit, cache.secant = _ball_search(
                 evaluate, best_theta, best_model, best_fit, centre, radius,
                 self.settings.vicinity_max_iter, f_floor, jacobian if fast else None,
@@ -1011,7 +1012,7 @@ class Identifier:
             x_hat = A_power.dot(best_fit.x0) + P_u.dot(u)
             if P_d is not None:
                 x_hat += P_d.dot(best_fit.d)
-            best_fit = replace(best_fit, x_hat=x_hat)
+            best_fit = _ModeFit(best_fit.vm, best_fit.x0, best_fit.d, x_hat, best_fit.residual_vector)
         return best_model, _readonly(best_theta), best_fit
 
 
@@ -1213,7 +1214,7 @@ def _ball_search(evaluate, theta, model, fit, centre, radius, max_iter, f_floor,
         if previous is not None:
             S = _secant_update(S, theta - previous[0], (J - previous[2]).T.dot(r))
         JJ = J.T.dot(J)
-        scale = float(np.trace(JJ))
+        scale = float(JJ.trace())
         if not scale > 0.0 or not math.isfinite(scale):
             break
         kappa, Q = _model_eigen(JJ, S)
@@ -1488,18 +1489,18 @@ def _point_lifting(point: Any, L: int, derivatives: bool) -> tuple[NDArray, NDAr
     A, B, C = point.A, point.B, point.C
     n = A.shape[0]
     if derivatives:
-        p = point.dA.shape[0]
+        dA = np.asarray(point.dA)
+        p = dA.shape[0]
         q = p + 1
+        diagonal = np.arange(q)
         A_hat = np.zeros((q * n, q * n))
-        for j in range(q):
-            A_hat[j * n:(j + 1) * n, j * n:(j + 1) * n] = A
-        A_hat[:n, n:] = np.asarray(point.dA).transpose(1, 0, 2).reshape(n, p * n)
+        A_hat.reshape(q, n, q, n)[diagonal, :, diagonal, :] = A  # the diagonal blocks
+        A_hat[:n, n:] = dA.transpose(1, 0, 2).reshape(n, p * n)
         R0 = np.concatenate([C, np.asarray(point.dC).reshape(-1)])
         M = np.zeros((q * n, q))
         M[:n, 0] = B
         M[:n, 1:] = np.asarray(point.dB).T
-        for j in range(1, q):
-            M[j * n:(j + 1) * n, j] = B
+        M.reshape(q, n, q)[diagonal[1:], :, diagonal[1:]] = B
         g0 = np.concatenate([[point.D], np.asarray(point.dD)])
     else:
         q, A_hat, R0, M, g0 = 1, A, C, B.reshape(n, 1), np.array([point.D])
@@ -1509,7 +1510,7 @@ def _point_lifting(point: Any, L: int, derivatives: bool) -> tuple[NDArray, NDAr
         R[k - 1].dot(A_hat, out=R[k])
     g = np.zeros((q, L + 1))  # the appended zero fills the Toeplitz matrix above its diagonal
     g[:, 0] = g0
-    g[:, 1:L] = (R[:-1] @ M).T
+    g[:, 1:L] = R[:-1].dot(M).T
     return R.reshape(L, q, n).transpose(1, 0, 2), g[:, _toeplitz_index(L)]
 
 

@@ -1570,18 +1570,24 @@ def _pitch_closed_form(zeta: float, omega: float, Ts: float) -> FamilyPoint | No
     for j in range(2):
         dC, dS = 0.5 * S * dz[j], T * dz[j]
         n00, n01, n10_, n11 = dN[j]
-        dA.append([[dsigma[j] * A00 + growth * (dC - dS * sigma + S * n00),
-                    dsigma[j] * A01 + growth * (dS * Ts + S * n01)],
-                   [dsigma[j] * A10 + growth * (dS * n10 + S * n10_),
-                    dsigma[j] * A11 + growth * (dC + dS * sigma + S * n11)]])
-    total = A00 + A01 + A10 + A11 + B0 + sum(v for block in dA for row in block for v in row)
+        dA += [dsigma[j] * A00 + growth * (dC - dS * sigma + S * n00),
+               dsigma[j] * A01 + growth * (dS * Ts + S * n01),
+               dsigma[j] * A10 + growth * (dS * n10 + S * n10_),
+               dsigma[j] * A11 + growth * (dC + dS * sigma + S * n11)]
+    total = A00 + A01 + A10 + A11 + B0 + sum(dA)
     if not math.isfinite(total):  # a non-finite entry (or an overflow of their sum: the expm decides)
         return None
-    dA_array = np.array(dA)
-    zeros = np.zeros((2, 2))
-    return FamilyPoint(np.array([zeta, omega]), np.array([[A00, A01], [A10, A11]]), np.array([B0, -A10]),
-                       np.array([1.0, 0.0]), 0.0, np.zeros(2), 1.0, dA=dA_array, dB=-dA_array[:, :, 0],
-                       dC=zeros, dD=np.zeros(2), dE=zeros.copy(), dD_d=np.zeros(2))
+    # every array a view of one buffer (one allocation): theta, A, B, C, E, dA, dB, then the zeros
+    values = np.zeros(36)
+    values[:20] = [zeta, omega, A00, A01, A10, A11, B0, -A10, 1.0, 0.0, 0.0, 0.0, *dA]
+    dA_array = values[12:20].reshape(2, 2, 2)
+    values[20:24] = -dA_array[:, :, 0].reshape(-1)
+    point = object.__new__(FamilyPoint)  # FamilyPoint(...) without the frozen __init__
+    point.__dict__.update(theta=values[0:2], A=values[2:6].reshape(2, 2), B=values[6:8], C=values[8:10], D=0.0,
+                          E=values[10:12], D_d=1.0, dA=dA_array, dB=values[20:24].reshape(2, 2),
+                          dC=values[24:28].reshape(2, 2), dD=values[28:30], dE=values[30:34].reshape(2, 2),
+                          dD_d=values[34:36])
+    return point
 
 
 #: The nonzero entries of the pitch actuator's block matrix ``[[X, E_zeta, E_omega], [0, X, 0], [0, 0, X]]``:
