@@ -929,10 +929,10 @@ class Identifier:
     ) -> tuple[LTIModel, NDArray[np.float64], _ModeFit]:
         """``theta_hat = argmin V_M`` over the ball of the mode (eq. 3 on ``Theta_n``)."""
         family = cast(Callable[[NDArray], LTIModel], mode.family)  # a vicinity: its family is set
-        centre = np.asarray(mode.theta, dtype=float)
         radius = mode.radius
         rho_x = self._rho_x
         cache = _vicinity_cache(self, mode, family)
+        centre = cache.centre
         fast = cache.fast
         solutions: dict[bytes, tuple[SVDFactors, BallLSQ]] = {}  # the fast path's fits of this window
 
@@ -1047,6 +1047,8 @@ class _VicinityCache:
         from .models import ModelFamily, family_point
 
         self.family = family
+        #: The nominal parameter (read-only).
+        self.centre = _readonly(np.zeros(0) if centre is None else centre)
         self.models: dict[bytes, LTIModel | None] = {}
         self.data: dict[tuple[int, bytes], _WindowData | None] = {}
         self.derivatives: dict[tuple[int, bytes], tuple[NDArray, NDArray] | None] = {}

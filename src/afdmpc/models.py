@@ -1163,16 +1163,20 @@ class ModelFamily:
 
     def __call__(self, theta: ArrayLike) -> LTIModel:
         """The model of parameter ``theta``; its ``theta`` attribute is set to the parameter."""
-        theta_array = _real_array(theta, "theta", "a sequence of real parameters").reshape(-1)
-        if theta_array.shape != (self.n_parameters,):
-            raise ModelError(f"theta: expected {self.n_parameters} parameters {self.parameter_names},"
-                             f" got {theta_array.shape[0]}")
-        if not np.all(np.isfinite(theta_array)):
-            raise ModelError(f"theta: all parameters must be finite, got {theta_array}")
+        if (type(theta) is np.ndarray and theta.dtype is _FLOAT64 and theta.shape == (len(self.parameter_names),)
+                and math.isfinite(theta.dot(theta))):  # the per-sample case (the scalar test; the mask when it fails)
+            theta_array = theta.copy()
+        else:
+            theta_array = _real_array(theta, "theta", "a sequence of real parameters").reshape(-1)
+            if theta_array.shape != (self.n_parameters,):
+                raise ModelError(f"theta: expected {self.n_parameters} parameters {self.parameter_names},"
+                                 f" got {theta_array.shape[0]}")
+            if not np.all(np.isfinite(theta_array)):
+                raise ModelError(f"theta: all parameters must be finite, got {theta_array}")
         model = self.builder(theta_array.copy())
         if not isinstance(model, LTIModel):
             raise ModelError(f"builder: returned {type(model).__name__}, expected an LTIModel")
-        as_tuple = tuple(float(v) for v in theta_array)
+        as_tuple = tuple(theta_array.tolist())
         if model.theta != as_tuple:
             model = replace(model, theta=as_tuple)
         return model
