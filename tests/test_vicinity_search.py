@@ -187,3 +187,48 @@ def test_pitch_closed_form_against_a_high_precision_reference():
             scale = np.abs(derivative).max()
             np.testing.assert_allclose(point.dA[j], derivative[:, :2], rtol=0, atol=1e-12 * scale)
             np.testing.assert_allclose(point.dB[j], derivative[:, 2], rtol=0, atol=1e-12 * scale)
+
+
+def _reference_lifting(point, L):
+    """The lifting of a family point and its derivatives, by the recursion written out block by block."""
+    A, B, C = point.A, point.B, point.C
+    n, p = A.shape[0], point.dA.shape[0]
+    q = p + 1
+    A_hat = np.zeros((q * n, q * n))
+    for j in range(q):
+        A_hat[j * n:(j + 1) * n, j * n:(j + 1) * n] = A
+    A_hat[:n, n:] = point.dA.transpose(1, 0, 2).reshape(n, p * n)
+    M = np.zeros((q * n, q))
+    M[:n, 0] = B
+    M[:n, 1:] = point.dB.T
+    for j in range(1, q):
+        M[j * n:(j + 1) * n, j] = B
+    R = np.empty((L, q * n))
+    R[0] = np.concatenate([C, point.dC.reshape(-1)])
+    for k in range(1, L):
+        np.dot(R[k - 1], A_hat, out=R[k])
+    g = np.zeros((q, L + 1))
+    g[:, 0] = np.concatenate([[point.D], point.dD])
+    g[:, 1:L] = (R[:-1] @ M).T
+    rows, cols = np.indices((L, L))
+    index = rows - cols
+    index[index < 0] = L
+    return R.reshape(L, q, n).transpose(1, 0, 2), g[:, index]
+
+
+@pytest.mark.parametrize(("n", "p"), [(1, 1), (2, 2), (3, 1), (3, 4)])
+def test_point_lifting_is_the_block_recursion_bit_for_bit(n, p):
+    from afdmpc.models import FamilyPoint
+
+    rng = np.random.default_rng(n * 10 + p)
+    for _ in range(5):
+        point = FamilyPoint(rng.standard_normal(p), 0.5 * rng.standard_normal((n, n)), rng.standard_normal(n),
+                            rng.standard_normal(n), float(rng.standard_normal()), np.zeros(n), 1.0,
+                            dA=rng.standard_normal((p, n, n)), dB=rng.standard_normal((p, n)),
+                            dC=rng.standard_normal((p, n)), dD=rng.standard_normal(p), dE=np.zeros((p, n)),
+                            dD_d=np.zeros(p))
+        for L in (1, 2, 7):
+            F, G = identification._point_lifting(point, L, True)
+            F_ref, G_ref = _reference_lifting(point, L)
+            np.testing.assert_array_equal(F, F_ref)
+            np.testing.assert_array_equal(G, G_ref)

@@ -1415,7 +1415,7 @@ def _secant_update(S: NDArray, s: NDArray, y_sharp: NDArray) -> NDArray:
     ds = float(d.dot(s))
     if not abs(ds) > 1e-8 * math.sqrt(float(d.dot(d)) * float(s.dot(s))) or not math.isfinite(ds):
         return S
-    updated = S + np.outer(d, d) / ds
+    updated = S + d[:, None] * d / ds  # np.outer(d, d) / ds: the same products, without the function call
     return updated if np.isfinite(updated).all() else S
 
 
@@ -1494,15 +1494,14 @@ def _point_lifting(point: Any, L: int, derivatives: bool) -> tuple[NDArray, NDAr
         dA = np.asarray(point.dA)
         p = dA.shape[0]
         q = p + 1
-        diagonal = np.arange(q)
-        A_hat = np.zeros((q * n, q * n))
-        A_hat.reshape(q, n, q, n)[diagonal, :, diagonal, :] = A  # the diagonal blocks
-        A_hat[:n, n:] = dA.transpose(1, 0, 2).reshape(n, p * n)
+        A_to, A_from, M_to, M_from = _lift_layout(n, p)
+        A_hat = np.zeros(q * n * q * n)
+        A_hat[A_to] = np.concatenate([A.reshape(-1), dA.reshape(-1)])[A_from]
+        A_hat = A_hat.reshape(q * n, q * n)
+        M = np.zeros(q * n * q)
+        M[M_to] = np.concatenate([B, np.asarray(point.dB).reshape(-1)])[M_from]
+        M = M.reshape(q * n, q)
         R0 = np.concatenate([C, np.asarray(point.dC).reshape(-1)])
-        M = np.zeros((q * n, q))
-        M[:n, 0] = B
-        M[:n, 1:] = np.asarray(point.dB).T
-        M.reshape(q, n, q)[diagonal[1:], :, diagonal[1:]] = B
         g0 = np.concatenate([[point.D], np.asarray(point.dD)])
     else:
         q, A_hat, R0, M, g0 = 1, A, C, B.reshape(n, 1), np.array([point.D])
@@ -1514,6 +1513,33 @@ def _point_lifting(point: Any, L: int, derivatives: bool) -> tuple[NDArray, NDAr
     g[:, 0] = g0
     g[:, 1:L] = R[:-1].dot(M).T
     return R.reshape(L, q, n).transpose(1, 0, 2), g[:, _toeplitz_index(L)]
+
+
+#: ``_LIFT_LAYOUT[n, p]``: where :func:`_point_lifting` writes ``[A, dA]`` into ``A_hat`` and ``[B, dB]`` into ``M``.
+_LIFT_LAYOUT: dict[tuple[int, int], tuple[NDArray[np.intp], ...]] = {}
+
+
+def _lift_layout(n: int, p: int) -> tuple[NDArray[np.intp], ...]:
+    r"""The flat indices of :func:`_point_lifting`'s block matrices (``q = p + 1``), made once per ``(n, p)``.
+
+    ``A_hat`` (q n, q n): ``A`` in every diagonal block, ``dA[j]`` in the block ``(0, j + 1)``; ``M``
+    (q n, q): ``B`` in the column ``j`` of the block row ``j``, ``dB[j]`` in the column ``j + 1`` of
+    the block row 0.  Returns ``(A_to, A_from, M_to, M_from)``: ``A_hat.flat[A_to] = [A.flat, dA.flat][A_from]``
+    and ``M.flat[M_to] = [B, dB.flat][M_from]``.
+    """
+    layout = _LIFT_LAYOUT.get((n, p))
+    if layout is None:
+        q = p + 1
+        rows, cols = np.indices((n, n))
+        A_to = [((j * n + rows) * (q * n) + j * n + cols).reshape(-1) for j in range(q)]
+        A_from = [(rows * n + cols).reshape(-1)] * q
+        A_to += [(rows * (q * n) + (j + 1) * n + cols).reshape(-1) for j in range(p)]
+        A_from += [n * n + j * n * n + (rows * n + cols).reshape(-1) for j in range(p)]
+        r = np.arange(n)
+        M_to = [(j * n + r) * q + j for j in range(q)] + [r * q + j + 1 for j in range(p)]
+        M_from = [r] * q + [n + j * n + r for j in range(p)]
+        layout = _LIFT_LAYOUT.setdefault((n, p), tuple(np.concatenate(v) for v in (A_to, A_from, M_to, M_from)))
+    return layout
 
 
 def _static_disturbance(point: Any) -> float:
@@ -1537,8 +1563,8 @@ def _point_window_data(point: Any, L: int) -> tuple[_WindowData, tuple[NDArray, 
 
 
 def _nonzero(array: Any) -> bool:
-    """``np.any(array)`` (the method where it is an ndarray: the per-point path)."""
-    return bool(array.any()) if type(array) is np.ndarray else bool(np.any(array))
+    """``np.any(array)`` (by ``np.count_nonzero`` where it is an ndarray: the per-point path)."""
+    return np.count_nonzero(array) > 0 if type(array) is np.ndarray else bool(np.any(array))
 
 
 def _search_window_data(D_d: float, HiG: NDArray[np.float64], factors: SVDFactors) -> _WindowData:
