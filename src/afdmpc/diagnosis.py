@@ -148,7 +148,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import scipy.linalg
@@ -434,6 +434,24 @@ def _identity_disturbance_variance(model: LTIModel, L: int) -> float | None:
     if not math.isfinite(gg):
         return None
     return float(np.square(np.float64(1.0)) + gg)
+
+
+_TRTRS = scipy.linalg.get_lapack_funcs("trtrs", (np.zeros((1, 1)),))
+
+
+def _solve_lower(factor: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``scipy.linalg.solve_triangular(factor, b, lower=True)`` by the same LAPACK call, without its validation."""
+    if not (np.isfinite(factor).all() and np.isfinite(b).all()):
+        raise ValueError("array must not contain infs or NaNs")
+    if factor.flags.f_contiguous:
+        x, info = _TRTRS(factor, b, lower=1, trans=0, unitdiag=0)
+    else:  # as scipy: the transposed system, since trtrs expects Fortran ordering
+        x, info = _TRTRS(factor.T, b, lower=0, trans=1, unitdiag=0)
+    if info > 0:
+        raise np.linalg.LinAlgError(f"singular matrix: resolution failed at diagonal {info - 1}")
+    if info < 0:
+        raise ValueError(f"illegal value in {-info}-th argument of internal trtrs")
+    return x
 
 
 def _vector(value: Any, count: int) -> NDArray[np.float64]:
@@ -735,7 +753,7 @@ class Diagnoser:
                 if q is self._q[L]:
                     q = q.copy()
                 q[n] = value
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             return None
         return q
 
@@ -805,7 +823,7 @@ class Diagnoser:
     def _record_noise(self, absz: float | NDArray[np.float64]) -> None:
         """Add one standardised error (a float, or one per output) to the robust noise estimate."""
         block = isinstance(absz, np.ndarray)
-        finite = bool(np.all(np.isfinite(absz))) if block else math.isfinite(absz)
+        finite = bool(np.isfinite(absz).all()) if block else math.isfinite(absz)
         if not finite or self._given is not None:
             return
         # An outlier spoils the fits of the T_b windows that hold it, hence their errors too:
@@ -813,7 +831,7 @@ class Diagnoser:
         # With several outputs the rule looks at the largest standardised error.
         sigma = self._sigma_hat
         if block:
-            outlier = bool(np.all(np.isfinite(sigma)) and np.any(absz > _OUTLIER_Z * sigma))
+            outlier = bool(np.isfinite(sigma).all() and (absz > _OUTLIER_Z * sigma).any())
         else:
             outlier = math.isfinite(sigma) and absz > _OUTLIER_Z * sigma
         if outlier:
@@ -860,20 +878,43 @@ class Diagnoser:
                                 field="noise_sigma")
         self._given = None if given is None else np.broadcast_to(np.asarray(given, dtype=float), (p,)).copy()
         self._D_d = [model.matrices.D_d for model in self._models]
+        self._channel_index: dict[int, NDArray[np.intp]] = {}  # np.tile(arange(p), L) by L p
         self._gains: list[list[NDArray[np.float64] | None]] = [
             [None, *(prediction_gain(model, L) for L in range(1, self.window + 1))] for model in self._models]
         self._unit_var = [[None if g is None else np.diag(self._covariance(n, g, np.ones(p))) for g in gains]
                           for n, gains in enumerate(self._gains)]
         self._nan_block = _frozen(np.full((self._N, p), math.nan))
         self._block_cache: dict[tuple[Any, int, bytes], NDArray[np.float64] | None] = {}
+        # the Cholesky factor of Sigma_n and its log-determinant, by mode, for the last gain, D_d and levels
+        self._factors: list[tuple[Any, Any, bytes, NDArray[np.float64], float] | None] = [None] * self._N
 
     def _covariance(self, n: int, gain: NDArray[np.float64], sigma: NDArray[np.float64],
                     D_d: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """``Sigma_n = D_d diag(sigma^2) D_d' + G (I kron diag(sigma^2)) G'``."""
         var = sigma * sigma
         D_d = self._D_d[n] if D_d is None else D_d
-        L = gain.shape[1] // var.shape[0]
-        return (D_d * var) @ D_d.T + (gain * np.tile(var, L)) @ gain.T
+        p = var.shape[0]
+        index = self._channel_index.get(gain.shape[1])
+        if index is None:  # np.tile(var, L) by one gather: the same entries
+            index = self._channel_index.setdefault(gain.shape[1], np.tile(np.arange(p), gain.shape[1] // p))
+        return (D_d * var) @ D_d.T + (gain * var[index]) @ gain.T
+
+    def _factor(self, n: int, gain: NDArray[np.float64], D_d: NDArray[np.float64],
+                sigma: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+        """The Cholesky factor of ``Sigma_n`` and its log-determinant, kept while gain, ``D_d`` and levels stay.
+
+        The levels change only when the estimate is refreshed (or never, when given): most samples
+        reuse the factor.  Raises ``numpy.linalg.LinAlgError`` when ``Sigma_n`` is not positive definite.
+        """
+        key = sigma.tobytes()
+        cached = self._factors[n]
+        if cached is not None and cached[0] is gain and cached[1] is D_d and cached[2] == key:
+            return cached[3], cached[4]
+        factor: NDArray[np.float64] = np.asarray(np.linalg.cholesky(self._covariance(n, gain, sigma, D_d)),
+                                                 dtype=np.float64)
+        log_det = 2.0 * float(np.sum(np.log(np.diag(factor))))
+        self._factors[n] = (gain, D_d, key, factor, log_det)
+        return factor, log_det
 
     def _block_gains(self, ident: Identification, L: int) -> list[tuple[NDArray, NDArray]] | None:
         """``(G_n, D_d)`` of every mode for this fit, or None when some state is not identified."""
@@ -908,12 +949,12 @@ class Diagnoser:
         p, m = self._n_out, self._n_in
         row = _vector(y, p)
         u_vec = _vector(u, m) if self._uses_input else np.zeros(m)
-        if self._uses_input and not np.all(np.isfinite(u_vec)):
+        if self._uses_input and not np.isfinite(u_vec).all():
             raise ProblemError("a mode has a direct feedthrough D != 0: u(t) is needed", field="u")
         self._sample += 1
-        entries = np.isfinite(row) & (np.abs(np.nan_to_num(row)) <= _Y_LIMIT)
+        entries = np.isfinite(row) & (np.abs(row) <= _Y_LIMIT)  # |NaN| <= limit is False (no warning)
         gains = errors = None
-        if np.all(entries):
+        if entries.all():
             gains = self._block_gains(ident, int(ident.window))
             if gains is not None:
                 errors = self._block_errors(ident, row, u_vec)
@@ -927,21 +968,24 @@ class Diagnoser:
         if errors is None or gains is None:
             return self._result(self._nan_block, self._nan_block, False)
         sel = ident.mode
-        unit = np.diag(self._covariance(sel, gains[sel][0], np.ones(p), gains[sel][1]))
+        L = int(ident.window)
+        if gains[sel][0] is self._gains[sel][L] and gains[sel][1] is self._D_d[sel]:
+            unit = cast("NDArray[np.float64]", self._unit_var[sel][L])  # the own model without gaps: made once
+        else:
+            unit = np.diag(self._covariance(sel, gains[sel][0], np.ones(p), gains[sel][1]))
         self._record_noise(np.abs(errors[sel]) / np.sqrt(unit))
         sigma, dof = self._noise_level_block()
-        if not np.all(np.isfinite(sigma)):
+        if not np.isfinite(sigma).all():
             return self._result(errors, self._nan_block, False)
         loglik = np.empty(self._N)
         whitened = np.empty((self._N, p))
         for n, (gain, D_d) in enumerate(gains):
             try:
-                factor = np.linalg.cholesky(self._covariance(n, gain, sigma, D_d))
+                factor, log_det = self._factor(n, gain, D_d, sigma)
             except np.linalg.LinAlgError:
                 return self._result(errors, self._nan_block, False)
-            whitened[n] = scipy.linalg.solve_triangular(factor, errors[n], lower=True)
+            whitened[n] = _solve_lower(factor, errors[n])
             distance = float(whitened[n] @ whitened[n])
-            log_det = 2.0 * float(np.sum(np.log(np.diag(factor))))
             if dof is None:
                 loglik[n] = -0.5 * distance - 0.5 * log_det
             else:
@@ -955,14 +999,14 @@ class Diagnoser:
     def _block_errors(self, ident: Identification, y: NDArray, u: NDArray) -> NDArray[np.float64] | None:
         errors = np.array([y - model.matrices.C @ x_hat - model.matrices.D @ u
                            for model, x_hat in zip(ident.models, ident.x_hats, strict=True)])
-        return errors if np.all(np.isfinite(errors)) else None
+        return errors if np.isfinite(errors).all() else None
 
     def _noise_level_block(self) -> tuple[NDArray[np.float64], float | None]:
         """The levels used (one per output) and the degrees of freedom (None: Gaussian)."""
         floor = self._floor()
         if self._given is not None:
             return np.maximum(self._given, floor), None
-        if self._n_absz < self.settings.noise_min_samples or not np.all(np.isfinite(self._sigma_hat)):
+        if self._n_absz < self.settings.noise_min_samples or not np.isfinite(self._sigma_hat).all():
             return np.full(self._n_out, math.nan), None
         return np.maximum(self._sigma_hat, floor), float(self._n_absz - 1)
 

@@ -1564,7 +1564,7 @@ def _point_window_data(point: Any, L: int) -> tuple[_WindowData, tuple[NDArray, 
 
 def _nonzero(array: Any) -> bool:
     """``np.any(array)`` (by ``np.count_nonzero`` where it is an ndarray: the per-point path)."""
-    return np.count_nonzero(array) > 0 if type(array) is np.ndarray else bool(np.any(array))
+    return bool(np.count_nonzero(array)) if type(array) is np.ndarray else bool(np.any(array))
 
 
 def _search_window_data(D_d: float, HiG: NDArray[np.float64], factors: SVDFactors) -> _WindowData:
