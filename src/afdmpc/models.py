@@ -589,9 +589,9 @@ def _siso_model(A: NDArray[np.float64], B: NDArray[np.float64], C: NDArray[np.fl
     n = A.shape[0]
     model = object.__new__(LTIModel)
     A_ro, B_ro, C_ro, E_ro = _readonly(A), _readonly(B), _readonly(C), _readonly(E)
-    matrices = StateSpaceMatrices(A_ro, _readonly(B_ro.reshape(n, 1)), _readonly(C_ro.reshape(1, n)),
-                                  _readonly(np.array([[D]])), _readonly(E_ro.reshape(n, 1)),
-                                  _readonly(np.array([[D_d]])))
+    # the 2-d forms as read-only views of the vectors (the checked constructor's are copies: the same entries)
+    matrices = StateSpaceMatrices(A_ro, B_ro.reshape(n, 1), C_ro.reshape(1, n), _readonly(np.array([[D]])),
+                                  E_ro.reshape(n, 1), _readonly(np.array([[D_d]])))
     model.__dict__.update(A=A_ro, B=B_ro, C=C_ro, D=float(D), E=E_ro, D_d=float(D_d), Ts=Ts, name=name,
                           theta=theta, coordinates=coordinates, _lift_cache={}, _matrices=matrices)
     return model
@@ -1473,15 +1473,17 @@ def _pitch_point(zeta: float, omega: float, Ts: float, derivatives: bool) -> Fam
     X[1, 1] = -damping * Ts
     X[1, 2] = omega2 * Ts
     norm_X = max(omega2 * Ts, (1.0 + abs(damping)) * Ts)  # its 1-norm (largest column sum)
-    theta = np.array([zeta, omega])
-    C, E = np.array([1.0, 0.0]), np.zeros(2)
     if not derivatives:
         exponential = _quiet_expm(X, norm_X)
         if exponential is None:
             raise ModelError(f"the zero-order hold expm(A Ts) is not finite (the entries of A Ts reach"
                              f" {max(omega2, abs(damping), 1.0) * Ts:.3g}): the model is too fast or too unstable"
                              " for the sampling time", field="A")
-        return FamilyPoint(theta, exponential[:2, :2].copy(), exponential[:2, 2].copy(), C, 0.0, E, 1.0)
+        point = object.__new__(FamilyPoint)  # FamilyPoint(theta, A, B, C, 0, E, 1) without the frozen __init__
+        point.__dict__.update(theta=np.array([zeta, omega]), A=exponential[:2, :2].copy(), B=exponential[:2, 2].copy(),
+                              C=np.array([1.0, 0.0]), D=0.0, E=np.zeros(2), D_d=1.0, dA=None, dB=None, dC=None,
+                              dD=None, dE=None, dD_d=None)
+        return point
     return _pitch_point_expm(zeta, omega, Ts, X, norm_X)
 
 
@@ -1612,7 +1614,7 @@ def _quiet_expm(X: NDArray[np.float64], norm: float) -> NDArray[np.float64] | No
             exponential = scipy.linalg.expm(X)
     else:
         return None
-    return exponential if np.all(np.isfinite(exponential)) else None
+    return exponential if np.isfinite(exponential).all() else None
 
 
 class _PitchBuilder(functools.partial):
