@@ -82,7 +82,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, cast
 
 import numpy as np
@@ -251,6 +251,15 @@ def ball_constrained_lsq_svd(factors: SVDFactors, e: ArrayLike, radius: float) -
 
 def _ball_lsq(factors: SVDFactors, e: NDArray[np.float64], radius: float) -> BallLSQ:
     return BallLSQ(*_ball_lsq_parts(factors, e, radius))
+
+
+def _ball_lsq_fast(factors: SVDFactors, e: NDArray[np.float64], radius: float) -> BallLSQ:
+    """:func:`_ball_lsq` without the frozen ``__init__`` (the vicinity search's many fits)."""
+    x, residual, active, multiplier, residual_vector = _ball_lsq_parts(factors, e, radius)
+    solution = object.__new__(BallLSQ)
+    solution.__dict__.update(x=x, residual=residual, active=active, multiplier=multiplier,
+                             residual_vector=residual_vector)
+    return solution
 
 
 def _ball_lsq_parts(factors: SVDFactors, e: NDArray[np.float64],
@@ -463,12 +472,13 @@ def _propagators(model: LTIModel, L: int) -> tuple[NDArray, NDArray, NDArray | N
     n = model.n_states
     P_u = np.empty((n, L))
     P_d = np.empty((n, L)) if not model.disturbance_is_static else None
+    A, B, E = model.A, model.B, model.E
     power = np.eye(n)  # A^{L-1-k}, built from k = L-1 down
-    for k in range(L - 1, -1, -1):
-        P_u[:, k] = power @ model.B
+    for k in range(L - 1, -1, -1):  # ndarray.dot: the BLAS call of ``@`` (bit for bit), less overhead
+        P_u[:, k] = power.dot(B)
         if P_d is not None:
-            P_d[:, k] = power @ model.E
-        power = power @ model.A
+            P_d[:, k] = power.dot(E)
+        power = power.dot(A)
     return power, P_u, P_d
 
 
@@ -919,10 +929,10 @@ class Identifier:
     ) -> tuple[LTIModel, NDArray[np.float64], _ModeFit]:
         """``theta_hat = argmin V_M`` over the ball of the mode (eq. 3 on ``Theta_n``)."""
         family = cast(Callable[[NDArray], LTIModel], mode.family)  # a vicinity: its family is set
-        centre = np.asarray(mode.theta, dtype=float)
         radius = mode.radius
         rho_x = self._rho_x
         cache = _vicinity_cache(self, mode, family)
+        centre = cache.centre
         fast = cache.fast
         solutions: dict[bytes, tuple[SVDFactors, BallLSQ]] = {}  # the fast path's fits of this window
 
@@ -980,7 +990,8 @@ class Identifier:
             if evaluated is not None:
                 best_model, best_fit = evaluated
         try:
-            f_floor = 1e-14 * (1.0 + float(np.linalg.norm(y if observed is None else y[observed])))
+            y_o = y if observed is None else y[observed]
+            f_floor = 1e-14 * (1.0 + math.sqrt(y_o.dot(y_o)))  # numpy's norm of a vector, bit for bit
             best_theta, best_model, best_fit, cache.secant = _ball_search(
                 evaluate, best_theta, best_model, best_fit, centre, radius,
                 self.settings.vicinity_max_iter, f_floor, jacobian if fast else None,
@@ -1001,7 +1012,7 @@ class Identifier:
             x_hat = A_power.dot(best_fit.x0) + P_u.dot(u)
             if P_d is not None:
                 x_hat += P_d.dot(best_fit.d)
-            best_fit = replace(best_fit, x_hat=x_hat)
+            best_fit = _ModeFit(best_fit.vm, best_fit.x0, best_fit.d, x_hat, best_fit.residual_vector)
         return best_model, _readonly(best_theta), best_fit
 
 
@@ -1036,6 +1047,8 @@ class _VicinityCache:
         from .models import ModelFamily, family_point
 
         self.family = family
+        #: The nominal parameter (read-only).
+        self.centre = _readonly(np.zeros(0) if centre is None else centre)
         self.models: dict[bytes, LTIModel | None] = {}
         self.data: dict[tuple[int, bytes], _WindowData | None] = {}
         self.derivatives: dict[tuple[int, bytes], tuple[NDArray, NDArray] | None] = {}
@@ -1138,7 +1151,7 @@ def _warm_start(previous: Identification | None, n: int, mode: Mode) -> NDArray 
     if previous is None or previous.N <= n or previous.thetas[n] is None or mode.family is None:
         return None
     theta = np.asarray(previous.thetas[n], dtype=float)
-    if theta.shape != (mode.family.n_parameters,) or not np.all(np.isfinite(theta)):
+    if theta.shape != (mode.family.n_parameters,) or not np.isfinite(theta).all():
         return None
     return theta
 
@@ -1203,7 +1216,7 @@ def _ball_search(evaluate, theta, model, fit, centre, radius, max_iter, f_floor,
         if previous is not None:
             S = _secant_update(S, theta - previous[0], (J - previous[2]).T.dot(r))
         JJ = J.T.dot(J)
-        scale = float(np.trace(JJ))
+        scale = float(JJ.trace())
         if not scale > 0.0 or not math.isfinite(scale):
             break
         kappa, Q = _model_eigen(JJ, S)
@@ -1311,7 +1324,12 @@ def _ball_model_step(Q: NDArray, kappa: NDArray, mu: float, offset: NDArray, g: 
             y = np.zeros_like(y)
         else:
             k_shifted = k + shift
-            lam = _secular_root_small(k_shifted.tolist(), beta.tolist(), radius, norm)
+            if k_shifted.shape[0] == 2:
+                k0, k1 = k_shifted.tolist()
+                b0, b1 = beta.tolist()
+                lam = _secular_root_pair(k0, k1, b0, b1, radius, norm)
+            else:
+                lam = _secular_root_small(k_shifted.tolist(), beta.tolist(), radius, norm)
             y = beta / (k_shifted + lam)
             norm_y = math.sqrt(y.dot(y))
             if norm_y > 0.0:
@@ -1352,6 +1370,38 @@ def _secular_root_small(s2: list[float], a: list[float], radius: float, norm_ls:
     return lam
 
 
+def _secular_root_pair(s0: float, s1: float, a0: float, a1: float, radius: float, norm_ls: float) -> float:
+    """:func:`_secular_root_small` of two parameters (the same operations in the same order, bit for bit)."""
+    inverse_radius = 1.0 / radius
+    lower = 0.0
+    upper = math.sqrt(a0 * a0 + a1 * a1) * inverse_radius
+    lam = 0.0
+    f = 1.0 / norm_ls - inverse_radius
+    y0, y1 = a0 / s0, a1 / s1
+    tol = 4.0 * _EPS
+    for _ in range(200):
+        q0, q1 = y0 * y0, y1 * y1
+        phi = q0 + q1
+        derivative = (q0 / (s0 + lam) + q1 / (s1 + lam)) / (phi * math.sqrt(phi))
+        if f < 0.0:
+            if lam > lower:
+                lower = lam
+        elif lam < upper:
+            upper = lam
+        step = -f / derivative if derivative > 0.0 else math.inf
+        candidate = lam + step
+        if not (lower <= candidate <= upper) or not math.isfinite(candidate):
+            candidate = 0.5 * (lower + upper)
+        if f == 0.0 or abs(step) <= tol * lam or upper - lower <= tol * upper:
+            if lower <= candidate <= upper:
+                lam = candidate
+            break
+        lam = candidate
+        y0, y1 = a0 / (s0 + lam), a1 / (s1 + lam)
+        f = 1.0 / math.sqrt(y0 * y0 + y1 * y1) - inverse_radius
+    return lam
+
+
 def _secant_update(S: NDArray, s: NDArray, y_sharp: NDArray) -> NDArray:
     r"""The symmetric rank-one secant update of ``S ~ sum_i r_i Hess r_i`` (structured as in NL2SOL).
 
@@ -1365,8 +1415,8 @@ def _secant_update(S: NDArray, s: NDArray, y_sharp: NDArray) -> NDArray:
     ds = float(d.dot(s))
     if not abs(ds) > 1e-8 * math.sqrt(float(d.dot(d)) * float(s.dot(s))) or not math.isfinite(ds):
         return S
-    updated = S + np.outer(d, d) / ds
-    return updated if np.all(np.isfinite(updated)) else S
+    updated = S + d[:, None] * d / ds  # np.outer(d, d) / ds: the same products, without the function call
+    return updated if np.isfinite(updated).all() else S
 
 
 def _difference_jacobian(evaluate, theta: NDArray, r: NDArray) -> NDArray | None:
@@ -1421,7 +1471,10 @@ def _search_svd(W: NDArray[np.float64]) -> SVDFactors:
     if info != 0 or not math.isfinite(s.sum()):  # (a sum that overflows takes the same path, to the same result)
         return _svd_factors(W)  # with its fallback to gesvd
     rank = int(np.count_nonzero(s > max(m, n) * _EPS * s[0])) if s[0] > 0.0 else 0
-    return SVDFactors(W, np.ascontiguousarray(U[:, :rank]), s[:rank].copy(), np.ascontiguousarray(Vt[:rank]))
+    U, Vt = np.ascontiguousarray(U[:, :rank]), np.ascontiguousarray(Vt[:rank])
+    factors = object.__new__(SVDFactors)  # SVDFactors(W, U, s, Vt) without the frozen __init__
+    factors.__dict__.update(W=W, U=U, s=s[:rank].copy(), Vt=Vt, Ut=U.T, V=Vt.T)
+    return factors
 
 
 def _point_lifting(point: Any, L: int, derivatives: bool) -> tuple[NDArray, NDArray]:
@@ -1438,35 +1491,61 @@ def _point_lifting(point: Any, L: int, derivatives: bool) -> tuple[NDArray, NDAr
     A, B, C = point.A, point.B, point.C
     n = A.shape[0]
     if derivatives:
-        p = point.dA.shape[0]
+        dA = np.asarray(point.dA)
+        p = dA.shape[0]
         q = p + 1
-        A_hat = np.zeros((q * n, q * n))
-        for j in range(q):
-            A_hat[j * n:(j + 1) * n, j * n:(j + 1) * n] = A
-        A_hat[:n, n:] = np.asarray(point.dA).transpose(1, 0, 2).reshape(n, p * n)
+        A_to, A_from, M_to, M_from = _lift_layout(n, p)
+        A_hat = np.zeros(q * n * q * n)
+        A_hat[A_to] = np.concatenate([A.reshape(-1), dA.reshape(-1)])[A_from]
+        A_hat = A_hat.reshape(q * n, q * n)
+        M = np.zeros(q * n * q)
+        M[M_to] = np.concatenate([B, np.asarray(point.dB).reshape(-1)])[M_from]
+        M = M.reshape(q * n, q)
         R0 = np.concatenate([C, np.asarray(point.dC).reshape(-1)])
-        M = np.zeros((q * n, q))
-        M[:n, 0] = B
-        M[:n, 1:] = np.asarray(point.dB).T
-        for j in range(1, q):
-            M[j * n:(j + 1) * n, j] = B
         g0 = np.concatenate([[point.D], np.asarray(point.dD)])
     else:
         q, A_hat, R0, M, g0 = 1, A, C, B.reshape(n, 1), np.array([point.D])
     R = np.empty((L, q * n))
     R[0] = R0
     for k in range(1, L):
-        np.dot(R[k - 1], A_hat, out=R[k])
+        R[k - 1].dot(A_hat, out=R[k])
     g = np.zeros((q, L + 1))  # the appended zero fills the Toeplitz matrix above its diagonal
     g[:, 0] = g0
-    g[:, 1:L] = (R[:-1] @ M).T
+    g[:, 1:L] = R[:-1].dot(M).T
     return R.reshape(L, q, n).transpose(1, 0, 2), g[:, _toeplitz_index(L)]
+
+
+#: ``_LIFT_LAYOUT[n, p]``: where :func:`_point_lifting` writes ``[A, dA]`` into ``A_hat`` and ``[B, dB]`` into ``M``.
+_LIFT_LAYOUT: dict[tuple[int, int], tuple[NDArray[np.intp], ...]] = {}
+
+
+def _lift_layout(n: int, p: int) -> tuple[NDArray[np.intp], ...]:
+    r"""The flat indices of :func:`_point_lifting`'s block matrices (``q = p + 1``), made once per ``(n, p)``.
+
+    ``A_hat`` (q n, q n): ``A`` in every diagonal block, ``dA[j]`` in the block ``(0, j + 1)``; ``M``
+    (q n, q): ``B`` in the column ``j`` of the block row ``j``, ``dB[j]`` in the column ``j + 1`` of
+    the block row 0.  Returns ``(A_to, A_from, M_to, M_from)``: ``A_hat.flat[A_to] = [A.flat, dA.flat][A_from]``
+    and ``M.flat[M_to] = [B, dB.flat][M_from]``.
+    """
+    layout = _LIFT_LAYOUT.get((n, p))
+    if layout is None:
+        q = p + 1
+        rows, cols = np.indices((n, n))
+        A_to = [((j * n + rows) * (q * n) + j * n + cols).reshape(-1) for j in range(q)]
+        A_from = [(rows * n + cols).reshape(-1)] * q
+        A_to += [(rows * (q * n) + (j + 1) * n + cols).reshape(-1) for j in range(p)]
+        A_from += [n * n + j * n * n + (rows * n + cols).reshape(-1) for j in range(p)]
+        r = np.arange(n)
+        M_to = [(j * n + r) * q + j for j in range(q)] + [r * q + j + 1 for j in range(p)]
+        M_from = [r] * q + [n + j * n + r for j in range(p)]
+        layout = _LIFT_LAYOUT.setdefault((n, p), tuple(np.concatenate(v) for v in (A_to, A_from, M_to, M_from)))
+    return layout
 
 
 def _static_disturbance(point: Any) -> float:
     """``D_d`` of a point whose ``H_L = D_d I`` (``E = 0``); raises ModelError otherwise."""
     D_d = float(point.D_d)
-    if np.any(point.E) or D_d == 0.0:
+    if _nonzero(point.E) or D_d == 0.0:
         raise ModelError("the fast path of a vicinity needs a static disturbance model (E = 0, D_d != 0)")
     return D_d
 
@@ -1477,10 +1556,23 @@ def _point_window_data(point: Any, L: int) -> tuple[_WindowData, tuple[NDArray, 
     And, when the point has derivatives, :func:`_point_derivatives` from the same lifting.
     """
     D_d = _static_disturbance(point)
-    derivatives = point.dA is not None and not (np.any(point.dE) or np.any(point.dD_d))
+    derivatives = point.dA is not None and not (_nonzero(point.dE) or _nonzero(point.dD_d))
     F, G = _whitened_lifting(point, L, derivatives, D_d)
-    data = _WindowData(None, D_d, G[0], _search_svd(F[0]), None, None, None)
+    data = _search_window_data(D_d, G[0], _search_svd(F[0]))
     return data, ((F[1:], G[1:]) if derivatives else None)
+
+
+def _nonzero(array: Any) -> bool:
+    """``np.any(array)`` (by ``np.count_nonzero`` where it is an ndarray: the per-point path)."""
+    return bool(np.count_nonzero(array)) if type(array) is np.ndarray else bool(np.any(array))
+
+
+def _search_window_data(D_d: float, HiG: NDArray[np.float64], factors: SVDFactors) -> _WindowData:
+    """``_WindowData(None, D_d, HiG, factors, None, None, None)`` without the frozen ``__init__``."""
+    data = object.__new__(_WindowData)
+    data.__dict__.update(H_fortran=None, D_d=D_d, HiG=HiG, factors=factors, A_power=None, P_u=None, P_d=None,
+                         solver=None)
+    return data
 
 
 def _point_derivatives(point: Any, L: int) -> tuple[NDArray, NDArray] | None:
@@ -1490,7 +1582,7 @@ def _point_derivatives(point: Any, L: int) -> tuple[NDArray, NDArray] | None:
     (``dE`` or ``dD_d`` nonzero).
     """
     D_d = _static_disturbance(point)
-    if point.dA is None or np.any(point.dE) or np.any(point.dD_d):
+    if point.dA is None or _nonzero(point.dE) or _nonzero(point.dD_d):
         return None
     F, G = _whitened_lifting(point, L, True, D_d)
     return F[1:], G[1:]
@@ -1515,12 +1607,12 @@ def _fit_point(data: _WindowData, u: NDArray, y: NDArray, observed: NDArray | No
     if observed is None:
         factors = data.factors
         e = y / data.D_d if data.D_d != 1.0 else y.copy()
-        e -= data.HiG @ u
+        e -= data.HiG.dot(u)
     else:
         factors = _search_svd(data.factors.W[observed])
         e = y[observed] / data.D_d
-        e -= data.HiG[observed] @ u
-    solution = _ball_lsq(factors, e, rho_x)
+        e -= data.HiG[observed].dot(u)
+    solution = _ball_lsq_fast(factors, e, rho_x)
     r = solution.residual_vector
     if observed is None:
         d = r

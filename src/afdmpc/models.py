@@ -576,6 +576,27 @@ class LTIModel:
         return state
 
 
+def _siso_model(A: NDArray[np.float64], B: NDArray[np.float64], C: NDArray[np.float64], D: float,
+                E: NDArray[np.float64], D_d: float, Ts: float, name: str, theta: tuple[float, ...] | None,
+                coordinates: str | None) -> LTIModel:
+    """``LTIModel(A, B, C, D, E, D_d, Ts, name=name, theta=theta, coordinates=coordinates)`` of data known valid.
+
+    For a family's builder, whose matrices are finite by construction: float arrays ``A`` (n, n),
+    ``B, C, E`` (n,), float ``D``, ``D_d != 0`` and ``Ts > 0``, a tuple of floats ``theta``.  The
+    same model, field by field, as the checked constructor makes (read-only copies, the 2-d forms
+    of :attr:`LTIModel.matrices`), without the checks.
+    """
+    n = A.shape[0]
+    model = object.__new__(LTIModel)
+    A_ro, B_ro, C_ro, E_ro = _readonly(A), _readonly(B), _readonly(C), _readonly(E)
+    # the 2-d forms as read-only views of the vectors (the checked constructor's are copies: the same entries)
+    matrices = StateSpaceMatrices(A_ro, B_ro.reshape(n, 1), C_ro.reshape(1, n), _readonly(np.array([[D]])),
+                                  E_ro.reshape(n, 1), _readonly(np.array([[D_d]])))
+    model.__dict__.update(A=A_ro, B=B_ro, C=C_ro, D=float(D), E=E_ro, D_d=float(D_d), Ts=Ts, name=name,
+                          theta=theta, coordinates=coordinates, _lift_cache={}, _matrices=matrices)
+    return model
+
+
 def _window_length(L: Any) -> int:
     if isinstance(L, bool) or not isinstance(L, int | np.integer) or L < 0:
         raise ModelError(f"L: the window length must be an integer >= 0, got {L!r}")
@@ -1142,16 +1163,20 @@ class ModelFamily:
 
     def __call__(self, theta: ArrayLike) -> LTIModel:
         """The model of parameter ``theta``; its ``theta`` attribute is set to the parameter."""
-        theta_array = _real_array(theta, "theta", "a sequence of real parameters").reshape(-1)
-        if theta_array.shape != (self.n_parameters,):
-            raise ModelError(f"theta: expected {self.n_parameters} parameters {self.parameter_names},"
-                             f" got {theta_array.shape[0]}")
-        if not np.all(np.isfinite(theta_array)):
-            raise ModelError(f"theta: all parameters must be finite, got {theta_array}")
+        if (type(theta) is np.ndarray and theta.dtype is _FLOAT64 and theta.shape == (len(self.parameter_names),)
+                and math.isfinite(theta.dot(theta))):  # the per-sample case (the scalar test; the mask when it fails)
+            theta_array = theta.copy()
+        else:
+            theta_array = _real_array(theta, "theta", "a sequence of real parameters").reshape(-1)
+            if theta_array.shape != (self.n_parameters,):
+                raise ModelError(f"theta: expected {self.n_parameters} parameters {self.parameter_names},"
+                                 f" got {theta_array.shape[0]}")
+            if not np.all(np.isfinite(theta_array)):
+                raise ModelError(f"theta: all parameters must be finite, got {theta_array}")
         model = self.builder(theta_array.copy())
         if not isinstance(model, LTIModel):
             raise ModelError(f"builder: returned {type(model).__name__}, expected an LTIModel")
-        as_tuple = tuple(float(v) for v in theta_array)
+        as_tuple = tuple(theta_array.tolist())
         if model.theta != as_tuple:
             model = replace(model, theta=as_tuple)
         return model
@@ -1448,15 +1473,17 @@ def _pitch_point(zeta: float, omega: float, Ts: float, derivatives: bool) -> Fam
     X[1, 1] = -damping * Ts
     X[1, 2] = omega2 * Ts
     norm_X = max(omega2 * Ts, (1.0 + abs(damping)) * Ts)  # its 1-norm (largest column sum)
-    theta = np.array([zeta, omega])
-    C, E = np.array([1.0, 0.0]), np.zeros(2)
     if not derivatives:
         exponential = _quiet_expm(X, norm_X)
         if exponential is None:
             raise ModelError(f"the zero-order hold expm(A Ts) is not finite (the entries of A Ts reach"
                              f" {max(omega2, abs(damping), 1.0) * Ts:.3g}): the model is too fast or too unstable"
                              " for the sampling time", field="A")
-        return FamilyPoint(theta, exponential[:2, :2].copy(), exponential[:2, 2].copy(), C, 0.0, E, 1.0)
+        point = object.__new__(FamilyPoint)  # FamilyPoint(theta, A, B, C, 0, E, 1) without the frozen __init__
+        point.__dict__.update(theta=np.array([zeta, omega]), A=exponential[:2, :2].copy(), B=exponential[:2, 2].copy(),
+                              C=np.array([1.0, 0.0]), D=0.0, E=np.zeros(2), D_d=1.0, dA=None, dB=None, dC=None,
+                              dD=None, dE=None, dD_d=None)
+        return point
     return _pitch_point_expm(zeta, omega, Ts, X, norm_X)
 
 
@@ -1549,18 +1576,24 @@ def _pitch_closed_form(zeta: float, omega: float, Ts: float) -> FamilyPoint | No
     for j in range(2):
         dC, dS = 0.5 * S * dz[j], T * dz[j]
         n00, n01, n10_, n11 = dN[j]
-        dA.append([[dsigma[j] * A00 + growth * (dC - dS * sigma + S * n00),
-                    dsigma[j] * A01 + growth * (dS * Ts + S * n01)],
-                   [dsigma[j] * A10 + growth * (dS * n10 + S * n10_),
-                    dsigma[j] * A11 + growth * (dC + dS * sigma + S * n11)]])
-    total = A00 + A01 + A10 + A11 + B0 + sum(v for block in dA for row in block for v in row)
+        dA += [dsigma[j] * A00 + growth * (dC - dS * sigma + S * n00),
+               dsigma[j] * A01 + growth * (dS * Ts + S * n01),
+               dsigma[j] * A10 + growth * (dS * n10 + S * n10_),
+               dsigma[j] * A11 + growth * (dC + dS * sigma + S * n11)]
+    total = A00 + A01 + A10 + A11 + B0 + sum(dA)
     if not math.isfinite(total):  # a non-finite entry (or an overflow of their sum: the expm decides)
         return None
-    dA_array = np.array(dA)
-    zeros = np.zeros((2, 2))
-    return FamilyPoint(np.array([zeta, omega]), np.array([[A00, A01], [A10, A11]]), np.array([B0, -A10]),
-                       np.array([1.0, 0.0]), 0.0, np.zeros(2), 1.0, dA=dA_array, dB=-dA_array[:, :, 0],
-                       dC=zeros, dD=np.zeros(2), dE=zeros.copy(), dD_d=np.zeros(2))
+    # every array a view of one buffer (one allocation): theta, A, B, C, E, dA, dB, then the zeros
+    values = np.zeros(36)
+    values[:20] = [zeta, omega, A00, A01, A10, A11, B0, -A10, 1.0, 0.0, 0.0, 0.0, *dA]
+    dA_array = values[12:20].reshape(2, 2, 2)
+    values[20:24] = -dA_array[:, :, 0].reshape(-1)
+    point = object.__new__(FamilyPoint)  # FamilyPoint(...) without the frozen __init__
+    point.__dict__.update(theta=values[0:2], A=values[2:6].reshape(2, 2), B=values[6:8], C=values[8:10], D=0.0,
+                          E=values[10:12], D_d=1.0, dA=dA_array, dB=values[20:24].reshape(2, 2),
+                          dC=values[24:28].reshape(2, 2), dD=values[28:30], dE=values[30:34].reshape(2, 2),
+                          dD_d=values[34:36])
+    return point
 
 
 #: The nonzero entries of the pitch actuator's block matrix ``[[X, E_zeta, E_omega], [0, X, 0], [0, 0, X]]``:
@@ -1581,7 +1614,7 @@ def _quiet_expm(X: NDArray[np.float64], norm: float) -> NDArray[np.float64] | No
             exponential = scipy.linalg.expm(X)
     else:
         return None
-    return exponential if np.all(np.isfinite(exponential)) else None
+    return exponential if np.isfinite(exponential).all() else None
 
 
 class _PitchBuilder(functools.partial):
@@ -1590,9 +1623,12 @@ class _PitchBuilder(functools.partial):
     def __call__(self, theta: NDArray[np.float64]) -> LTIModel:
         """``pitch_actuator(theta[0], theta[1], Ts, name)``, from its fast path (the same matrices bit for bit)."""
         point = _pitch_point(theta[0], theta[1], self.keywords["Ts"], False)
-        return LTIModel(point.A, point.B, point.C, point.D, point.E, point.D_d, self.keywords["Ts"],
-                        name=self.keywords["name"], theta=(float(point.theta[0]), float(point.theta[1])),
-                        coordinates=PITCH_COORDINATES)
+        Ts, name = self.keywords["Ts"], self.keywords["name"]
+        if type(Ts) is float and type(name) is str:  # always, unless the builder was made by hand
+            return _siso_model(point.A, point.B, point.C, point.D, point.E, point.D_d, Ts, name,
+                               (float(point.theta[0]), float(point.theta[1])), PITCH_COORDINATES)
+        return LTIModel(point.A, point.B, point.C, point.D, point.E, point.D_d, Ts, name=name,
+                        theta=(float(point.theta[0]), float(point.theta[1])), coordinates=PITCH_COORDINATES)
 
     def point(self, theta: NDArray[np.float64], derivatives: bool = False) -> FamilyPoint:
         return _pitch_point(theta[0], theta[1], self.keywords["Ts"], derivatives)
