@@ -80,10 +80,13 @@ def violated_rows(t_values: np.ndarray, s_values: np.ndarray, S_rhs: np.ndarray,
     set is reached in a few rounds.
     """
     K, L = t_values.shape[0], s_values.shape[0]
-    t_new = np.flatnonzero(t_values < s - feas_margin * (1.0 + abs(s))) if K else t_index[:0]
-    s_new = np.flatnonzero(s_values < S_rhs - feas_margin * (1.0 + S_rhs)) if L else s_index[:0]
-    t_new = np.setdiff1d(t_new, t_index, assume_unique=True)
-    s_new = np.setdiff1d(s_new, s_index, assume_unique=True)
+    # boolean masks over all rows (sorted indices out, as np.setdiff1d and np.union1d would give)
+    t_out = t_values < s - feas_margin * (1.0 + abs(s))
+    t_out[t_index] = False
+    s_out = s_values < S_rhs - feas_margin * (1.0 + S_rhs)
+    s_out[s_index] = False
+    t_new = np.flatnonzero(t_out) if K else t_index[:0]
+    s_new = np.flatnonzero(s_out) if L else s_index[:0]
     if t_new.size == 0 and s_new.size == 0:
         return None
     per_round = max(4, int(CG_PER_ROUND * m)) * 2 ** max(0, rounds - 3)
@@ -91,7 +94,15 @@ def violated_rows(t_values: np.ndarray, s_values: np.ndarray, S_rhs: np.ndarray,
         t_new = t_new[np.argsort(t_values[t_new])[:per_round]]
     if s_new.size > per_round:
         s_new = s_new[np.argsort((s_values - S_rhs)[s_new])[:per_round]]
-    return np.union1d(t_index, t_new), np.union1d(s_index, s_new)
+    return _union(t_index, t_new, K), _union(s_index, s_new, L)
+
+
+def _union(index: np.ndarray, new: np.ndarray, size: int) -> np.ndarray:
+    """The sorted union of two sets of row indices into ``range(size)`` (``np.union1d``)."""
+    member = np.zeros(size, dtype=bool)
+    member[index] = True
+    member[new] = True
+    return np.flatnonzero(member)
 
 
 class WorkingSetMemory:
