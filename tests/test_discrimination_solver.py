@@ -88,9 +88,41 @@ def test_bound_never_above_objective_and_refined_never_worse(seed):
         assert res.lower_bound is not None and _bound_ok(res)
         assert res.status in (SolveStatus.OPTIMAL, SolveStatus.SUBOPTIMAL)
         assert set(res.timings) >= {"sdp", "randomization", "refine", "total"}
-    assert ref.objective <= sdr.objective + 1e-12 * (1.0 + abs(sdr.objective))
+    if ref.n_draws == 0 and ref.info.get("best_draw") == -1:
+        # the relaxed centre itself, at the certified bound to the SDP's tolerance: no draw can
+        # be better by more than that
+        assert ref.objective - ref.lower_bound <= 1e-9 * max(1.0, abs(ref.objective))
+        assert ref.objective <= sdr.objective + 1e-9 * max(1.0, abs(sdr.objective))
+    else:
+        assert ref.objective <= sdr.objective + 1e-12 * (1.0 + abs(sdr.objective))
     assert sdr.method == "sdr" and ref.method == "refined"
     assert sdr.lower_bound == ref.lower_bound
+
+
+def test_refined_takes_an_optimal_centre_without_draws():
+    """A relaxation tight at its centre (rank above one: the analytic centre of an optimal face):
+    ``refined`` returns the centre, OPTIMAL, and advances the generator as the draws would."""
+    from afdmpc.solvers.sdp import relax, solve_sdp
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        problem = example_like_problem(rng)
+        sol = solve_sdp(relax(problem))
+        n = problem.n
+        phi = sol.U[:n, n]
+        gap = (float(problem.objective(phi)) - sol.lower_bound) / max(1.0, abs(float(problem.objective(phi))))
+        if sol.rank > 1 and problem.constraint_violation(phi) <= 1e-9 and gap <= 1e-9:
+            break
+    else:
+        pytest.skip("no instance tight at its centre")
+    gen = np.random.default_rng(7)
+    res = solve_discrimination(problem, method="refined", n_draws=30, rng=gen)
+    assert res.status is SolveStatus.OPTIMAL and res.n_draws == 0
+    assert res.info["best_draw"] == -1
+    np.testing.assert_array_equal(res.u, phi)
+    reference = np.random.default_rng(7)
+    reference.standard_normal((30, n))
+    assert gen.standard_normal() == reference.standard_normal()
 
 
 def test_rank_one_relaxation_gives_the_exact_optimum():

@@ -8,7 +8,9 @@ Three methods:
 ``"refined"`` (the default)
     ``"sdr"``, then the convex-concave refinement of :mod:`.refine` from the best point found and
     from the next best distinct ones (``n_starts`` in all); never worse than ``"sdr"`` with the
-    same draws.  A step whose certified relative gap is still above ``bb_gap`` then goes to the
+    same draws.  When the relaxed centre ``phi`` is itself feasible and within ``1e-9``
+    (relative, the SDP's tolerance) of the certified bound, it is returned at once, without the
+    draws (the generator is advanced as they would have advanced it).  A step whose certified relative gap is still above ``bb_gap`` then goes to the
     branch and bound of :mod:`.branch_bound` (the relaxation already solved is its root, the
     refined point its incumbent) for what is left of the time limit (``branch_bound``:
     ``"deadline"`` by default, i.e. only when the call has one); the better point and the higher
@@ -68,6 +70,13 @@ _SPREAD = 0.1
 #: (a point optimal to 1e-6 can still be improved cheaply), but not below the accuracy of the
 #: bound itself (the SDP solves to ~1e-9 relative), where no improvement could be confirmed.
 _REFINE_GAP = 1e-8
+#: ``"refined"`` takes the relaxed centre ``phi = U[:n, n]`` as it is, without draws or refinement,
+#: when it is feasible and its relative gap to the certified bound is at most this: the
+#: relaxation is tight at ``phi`` to the tolerance of the SDP solve itself (``tol = 1e-9``), so
+#: any other point could be better by at most that much.  (On the example two thirds of the
+#: steps are such: the relaxation is tight but its solution has rank two or more, the analytic
+#: centre of an optimal face that also holds ``[phi; 1][phi; 1]'``.)
+_CENTRE_GAP = 1e-9
 
 
 def _relative_gap(objective: float, bound: float | None) -> float:
@@ -355,6 +364,16 @@ class _Solve:
                 self.timings["refine"] = 0.0
                 self.info["rank_one"] = True
                 return self.finish(phi, value, lower_bound, SolveStatus.OPTIMAL, rank, 0)
+        if s.method is SolveMethod.REFINED and self._centre_is_optimal(phi, lower_bound):
+            # the centre is at the certified bound to the accuracy of the SDP solve: no draw and
+            # no refinement could be confirmed better (see _CENTRE_GAP); the generator still
+            # advances as the draws would have advanced it, so later calls draw the same lines
+            self.rng.standard_normal((s.n_draws, n))
+            self.timings["randomization"] = 1e3 * (time.perf_counter() - t0)
+            self.timings["refine"] = 0.0
+            value = self.info["phi_objective"]
+            self.info.update(n_feasible_draws=0, best_draw=-1, phi_feasible=True, sdr_objective=value)
+            return self.finish(phi, value, lower_bound, SolveStatus.OPTIMAL, rank, 0)
 
         # Algorithm 1
         U = _repair_centre(problem, U, phi, self.info)
@@ -403,6 +422,19 @@ class _Solve:
             status = SolveStatus.SUBOPTIMAL
         return self.finish(u, objective, lower_bound, status, rank, rand.n_draws)
 
+
+    def _centre_is_optimal(self, phi: np.ndarray, lower_bound: float | None) -> bool:
+        """Whether the relaxed centre ``phi`` is feasible and within :data:`_CENTRE_GAP` of the
+        certified bound (its objective is then kept in ``info["phi_objective"]``)."""
+        if lower_bound is None or not np.all(np.isfinite(phi)):
+            return False
+        if violation_value(self.problem, phi) > FEASIBILITY_TOL:
+            return False
+        value = objective_value(self.problem, phi)
+        if _relative_gap(value, lower_bound) > _CENTRE_GAP:
+            return False
+        self.info["phi_objective"] = value
+        return True
 
     def _vertex_starts(self, refiner: Refiner, u: np.ndarray, objective: float, lower_bound: float | None,
                        stopped: bool) -> tuple[np.ndarray, float, bool]:
