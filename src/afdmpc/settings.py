@@ -101,8 +101,12 @@ class ControllerKind(enum.StrEnum):
 
     @property
     def is_nonconvex(self) -> bool:
-        return self in (ControllerKind.HARD_NEXT, ControllerKind.HARD_ALL,
-                        ControllerKind.SOFT_ALL, ControllerKind.DISCRIMINATING)
+        return self in _NONCONVEX_KINDS
+
+
+#: The kinds whose step solves a nonconvex problem ((11), (12) or (13)).
+_NONCONVEX_KINDS = frozenset({ControllerKind.HARD_NEXT, ControllerKind.HARD_ALL, ControllerKind.SOFT_ALL,
+                              ControllerKind.DISCRIMINATING})
 
 
 class SolveMethod(enum.StrEnum):
