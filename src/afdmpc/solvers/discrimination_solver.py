@@ -47,9 +47,10 @@ from .problem import (
     SolverInfo,
     SolveStatus,
     SolveTimings,
+    build_result,
     verified_result,
 )
-from .randomization import CLIP_TOL, LineData, objective_value, randomize, violation_value
+from .randomization import CLIP_TOL, LineData, checked_point, randomize, violation_value
 from .refine import Refiner, RefineStatus
 from .sdp import SDPSolution, SDPStatus, relax, solve_sdp
 from .sdp_fast.generation import WorkingSetMemory
@@ -243,7 +244,7 @@ def solve_discrimination(problem: DiscriminationProblem, settings: SolverSetting
     s = _settings(settings, overrides)
     if not isinstance(problem, DiscriminationProblem):
         raise SettingsError(f"expected a DiscriminationProblem, got {type(problem).__name__}", field="problem")
-    if deadline is not None:
+    if deadline is not None and not (type(deadline) is float and deadline == deadline):  # a float: as it is
         deadline = number_setting("deadline", deadline)  # a number (an int beyond a float: refused)
     if memory is not None and not isinstance(memory, WorkingSetMemory):
         raise SettingsError(f"expected a WorkingSetMemory or None, got {type(memory).__name__}", field="memory")
@@ -278,9 +279,8 @@ class _Solve:
                status: SolveStatus, rank: int | None = None, n_draws: int = 0) -> DiscriminationResult:
         """Build the result and verify it, once (:func:`~afdmpc.solvers.problem.verified_result`)."""
         self.timings["total"] = 1e3 * (time.perf_counter() - self.t_start)
-        raw = DiscriminationResult(u=u, objective=objective, lower_bound=lower_bound, status=status,
-                                   method=self.s.method.value, rank=rank, n_draws=n_draws,
-                                   timings=SolveTimings(**self.timings), info=SolverInfo(**self.info))
+        raw = build_result(u, objective, lower_bound, status, self.s.method.value, rank, n_draws,
+                      SolveTimings.of(self.timings), SolverInfo.of(self.info))
         result = verified_result(self.problem, raw, self.s.method.value, rejected=SolveStatus.NO_FEASIBLE_POINT)
         if result.u is not None and result.lower_bound is None and unbounded_ray(self.problem, result.u):
             # no certified bound, and the point lies on a feasible ray along which the objective
@@ -355,8 +355,9 @@ class _Solve:
         n = problem.n
         phi = np.array(U[:n, n], dtype=float)
         t0 = time.perf_counter()
-        if rank == 1 and np.all(np.isfinite(phi)) and violation_value(problem, phi) <= FEASIBILITY_TOL:
-            value = objective_value(problem, phi)
+        checked = checked_point(problem, phi)  # (violation, objective); inf when phi is not finite
+        if rank == 1 and checked[0] <= FEASIBILITY_TOL:
+            value = checked[1]
             tight = (sol.status is SDPStatus.OPTIMAL and abs(value - sol.primal_objective)
                      <= OPTIMALITY_GAP * max(1.0, abs(value)))
             if tight or _relative_gap(value, lower_bound) <= OPTIMALITY_GAP:
@@ -364,7 +365,7 @@ class _Solve:
                 self.timings["refine"] = 0.0
                 self.info["rank_one"] = True
                 return self.finish(phi, value, lower_bound, SolveStatus.OPTIMAL, rank, 0)
-        if s.method is SolveMethod.REFINED and self._centre_is_optimal(phi, lower_bound):
+        if s.method is SolveMethod.REFINED and self._centre_is_optimal(checked, lower_bound):
             # the centre is at the certified bound to the accuracy of the SDP solve: no draw and
             # no refinement could be confirmed better (see _CENTRE_GAP); the generator still
             # advances as the draws would have advanced it, so later calls draw the same lines
@@ -423,14 +424,15 @@ class _Solve:
         return self.finish(u, objective, lower_bound, status, rank, rand.n_draws)
 
 
-    def _centre_is_optimal(self, phi: np.ndarray, lower_bound: float | None) -> bool:
-        """Whether the relaxed centre ``phi`` is feasible and within :data:`_CENTRE_GAP` of the
+    def _centre_is_optimal(self, checked: tuple[float, float], lower_bound: float | None) -> bool:
+        """Whether the relaxed centre ``phi`` (its violation and objective ``checked``, by
+        :func:`~.randomization.checked_point`) is feasible and within :data:`_CENTRE_GAP` of the
         certified bound (its objective is then kept in ``info["phi_objective"]``)."""
-        if lower_bound is None or not np.all(np.isfinite(phi)):
+        if lower_bound is None:
             return False
-        if violation_value(self.problem, phi) > FEASIBILITY_TOL:
+        violation, value = checked
+        if violation > FEASIBILITY_TOL:
             return False
-        value = objective_value(self.problem, phi)
         if _relative_gap(value, lower_bound) > _CENTRE_GAP:
             return False
         self.info["phi_objective"] = value

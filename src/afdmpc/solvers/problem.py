@@ -259,12 +259,10 @@ class DiscriminationProblem:
         The one feasibility check of the library: the solvers accept their points with this very
         function (a compiled kernel), so a returned point always passes it.
         """
-        from .randomization import violation_value
-
         point = np.asarray(u)
         if point.shape != (self.n,) or point.dtype.kind not in "biuf":
             raise ProblemError(f"expected {self.n} real numbers, got shape {point.shape}", field="u")
-        return violation_value(self, point)
+        return _checks().violation_value(self, point)
 
     def is_feasible(self, u: np.ndarray, tol: float = 1e-7) -> bool:
         """``u`` has shape (n,), is finite and violates no constraint by more than ``tol``."""
@@ -313,6 +311,28 @@ def _field_names(cls: type) -> tuple[str, ...]:
     return tuple(f.name for f in fields(cls))
 
 
+@functools.cache
+def _field_defaults(cls: type) -> tuple[dict[str, Any], frozenset[str]]:
+    """The default of every field of a dataclass whose fields all have plain defaults, and the names."""
+    defaults = {f.name: f.default for f in fields(cls)}
+    return defaults, frozenset(defaults)
+
+
+def _built(cls: type, values: Mapping[str, Any]) -> Any:
+    """``cls(**values)`` for a frozen dataclass of plain defaults and no ``__post_init__``, the
+    instance's dictionary written at once (the generated ``__init__`` sets every field by
+    ``object.__setattr__``: slow for the two dozen fields built at every step)."""
+    defaults, names = _field_defaults(cls)
+    if not names.issuperset(values):
+        unknown = sorted(set(values) - names)
+        raise TypeError(f"{cls.__name__}.__init__() got an unexpected keyword argument {unknown[0]!r}")
+    obj = object.__new__(cls)
+    state = obj.__dict__
+    state.update(defaults)
+    state.update(values)
+    return obj
+
+
 @dataclass(frozen=True)
 class SolveTimings(FieldMapping):
     """Wall times of one discrimination solve, in ms (None: the phase did not run)."""
@@ -323,6 +343,11 @@ class SolveTimings(FieldMapping):
     branch_bound: float | None = None
     scip: float | None = None
     total: float | None = None
+
+    @classmethod
+    def of(cls, values: Mapping[str, Any]) -> SolveTimings:
+        """``SolveTimings(**values)``, faster (the hot path builds one per step)."""
+        return _built(cls, values)
 
 
 @dataclass(frozen=True)
@@ -358,6 +383,11 @@ class SolverInfo(FieldMapping):
     def with_(self, **changes: Any) -> SolverInfo:
         return replace(self, **changes)
 
+    @classmethod
+    def of(cls, values: Mapping[str, Any]) -> SolverInfo:
+        """``SolverInfo(**values)``, faster (the hot path builds one per step)."""
+        return _built(cls, values)
+
 
 @dataclass(frozen=True, eq=False)
 class DiscriminationResult:
@@ -392,6 +422,17 @@ class DiscriminationResult:
         return g / max(1.0, abs(self.objective))
 
 
+def build_result(u: np.ndarray | None, objective: float, lower_bound: float | None, status: SolveStatus,
+                 method: str, rank: int | None, n_draws: int, timings: Mapping[str, float],
+                 info: Mapping[str, Any]) -> DiscriminationResult:
+    """``DiscriminationResult(...)`` with every field given, faster (its generated ``__init__`` sets
+    each field by ``object.__setattr__``; the hot path builds two per step)."""
+    obj = object.__new__(DiscriminationResult)
+    obj.__dict__.update(u=u, objective=objective, lower_bound=lower_bound, status=status, method=method,
+                        rank=rank, n_draws=n_draws, timings=timings, info=info)
+    return obj
+
+
 def _real(value: object) -> float:
     """A real number as a float (NaN for anything else, an overflowing int included)."""
     if type(value) is float:  # the usual case, before the slower checks
@@ -411,6 +452,18 @@ def _integer(value: object) -> int | None:
     if isinstance(value, numbers.Integral) and not isinstance(value, bool):
         return int(value)
     return None
+
+
+@functools.cache
+def _checks() -> Any:
+    """The compiled evaluations of :mod:`.randomization` (imported on first use: it imports this module)."""
+    from . import randomization
+
+    return randomization
+
+
+def _checked_point(problem: DiscriminationProblem, point: np.ndarray) -> tuple[float, float]:
+    return _checks().checked_point(problem, point)
 
 
 def verified_result(problem: DiscriminationProblem, result: object, method: str = "",
@@ -444,18 +497,20 @@ def verified_result(problem: DiscriminationProblem, result: object, method: str 
     u: np.ndarray | None = None
     objective = math.nan
     if result.u is not None:
-        try:
-            raw = np.asarray(result.u)
-        except Exception:  # noqa: BLE001 - a ragged list, say
-            raw = np.zeros(0)
+        raw = result.u
+        if type(raw) is not np.ndarray:
+            try:
+                raw = np.asarray(raw)
+            except Exception:  # noqa: BLE001 - a ragged list, say
+                raw = np.zeros(0)
         point = raw.astype(float) if raw.dtype.kind in "biuf" and raw.shape == (problem.n,) else None
         claimed_ok = not strict or (math.isfinite(_real(result.objective)) and (
             result.lower_bound is None or not math.isnan(_real(result.lower_bound))))
-        if point is not None and claimed_ok and np.isfinite(point).all() \
-                and problem.constraint_violation(point) <= FEASIBILITY_TOL:
-            from .randomization import objective_value  # compiled; the solvers' own evaluation
-
-            objective = objective_value(problem, point)
+        # the feasibility check of constraint_violation and the objective of objective_value, in
+        # one compiled call (the violation is inf when an entry of the point is not finite)
+        violation, value = _checked_point(problem, point) if point is not None and claimed_ok else (math.inf, 0.0)
+        if violation <= FEASIBILITY_TOL:
+            objective = value
             if math.isfinite(objective):
                 u = point
             else:
@@ -485,9 +540,6 @@ def verified_result(problem: DiscriminationProblem, result: object, method: str 
     rank = _integer(result.rank)
     n_draws = _integer(result.n_draws)
     timings = result.timings if isinstance(result.timings, SolveTimings) else SolveTimings()
-    return DiscriminationResult(
-        u=u, objective=objective, lower_bound=lower_bound, status=status,
-        method=str(result.method) if isinstance(result.method, str) else method,
-        rank=rank, n_draws=0 if n_draws is None else n_draws, timings=timings,
-        info=replace(info, **notes) if notes else info,
-    )
+    label = str(result.method) if isinstance(result.method, str) else method
+    return build_result(u, objective, lower_bound, status, label, rank, 0 if n_draws is None else n_draws, timings,
+                        replace(info, **notes) if notes else info)

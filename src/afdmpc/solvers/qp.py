@@ -109,6 +109,31 @@ class TrackingQPSolver(Protocol):
 
 
 _FAILED = QPResult(None, float("nan"), QPStatus.FAILED, 0, 0.0, -99)
+
+
+#: ``(u_lo, u_hi)`` (by identity, the arrays kept alive here) -> the box widened by the tolerance
+#: of :func:`verified_qp_result`: a controller's steps share one pair, so it is formed once.
+_BOXES: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, bool]]] = {}
+_BOXES_SIZE = 8
+
+
+def _widened_box(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``lo - tol * scale`` and ``hi + tol * scale`` with ``scale = 1 + max |lo|, |hi|`` (the
+    test of :func:`verified_qp_result`), and whether both are finite."""
+    key = (id(lo), id(hi))
+    hit = _BOXES.get(key)
+    if hit is not None and hit[0] is lo and hit[1] is hi:
+        return hit[2]
+    scale = 1.0 + float(np.abs(np.concatenate([lo, hi])).max())
+    low, high = lo - _QP_TOL * scale, hi + _QP_TOL * scale
+    box = (low, high, bool(np.isfinite(low).all() and np.isfinite(high).all()))
+    if not (lo.flags.writeable or hi.flags.writeable):  # only read-only bounds can be remembered
+        if len(_BOXES) >= _BOXES_SIZE:
+            _BOXES.pop(next(iter(_BOXES)))
+        _BOXES[key] = (lo, hi, box)
+    return box
+
+
 #: A point may leave the rows of its step by this much, relative to their scale (round-off).
 _QP_TOL = 1e-7
 
@@ -151,11 +176,18 @@ def verified_qp_result(result: object, step: TrackingStep) -> QPResult:
     if raw.dtype.kind not in "biuf" or raw.shape != (n,):
         return _FAILED
     u = raw.astype(float)  # a copy: the solver may reuse its buffer
-    if not np.isfinite(u).all():
-        return _FAILED
-    scale = 1.0 + float(np.abs(np.concatenate([step.u_lo, step.u_hi])).max())
-    if (u < step.u_lo - _QP_TOL * scale).any() or (u > step.u_hi + _QP_TOL * scale).any():
-        return _FAILED
+    lo, hi = step.u_lo, step.u_hi
+    box = _widened_box(lo, hi) if type(lo) is np.ndarray and type(hi) is np.ndarray else None
+    if box is not None and box[2]:
+        # a finite box: the comparisons fail at a NaN or an infinite entry of u, too
+        if not ((u >= box[0]).all() and (u <= box[1]).all()):
+            return _FAILED
+    else:
+        if not np.isfinite(u).all():
+            return _FAILED
+        scale = 1.0 + float(np.abs(np.concatenate([lo, hi])).max())
+        if (u < lo - _QP_TOL * scale).any() or (u > hi + _QP_TOL * scale).any():
+            return _FAILED
     if step.A.shape[0]:
         Au = step.A @ u
         tol = _QP_TOL * (1.0 + np.abs(Au))

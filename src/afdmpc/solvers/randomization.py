@@ -58,6 +58,7 @@ __all__ = [
     "line_minimum",
     "objective_value",
     "violation_value",
+    "checked_point",
     "CLIP_TOL",
     "SEPARATION_TOL",
     "ENVELOPE_MIN_PIECES",
@@ -179,10 +180,7 @@ def objective_value(problem: DiscriminationProblem, u: np.ndarray) -> float:
 
     On the hot path of the solvers: a few microseconds instead of the tens of an einsum.
     """
-    terms = problem.terms
-    c = np.ascontiguousarray
-    return float(_objective(c(u, dtype=float), c(problem.Q_J), c(problem.q_J), c(terms.M), c(terms.m),
-                            c(terms.z)))
+    return float(_objective(np.ascontiguousarray(u, dtype=float), *_kernel_data(problem)[0]))
 
 
 @njit(cache=True)
@@ -214,10 +212,39 @@ def violation_value(problem: DiscriminationProblem, u: np.ndarray) -> float:
 
     ``inf`` when a row is not finite at ``u`` (an overflow is no feasible point).
     """
-    sep = problem.separation
-    c = np.ascontiguousarray
-    return float(_violation(c(u, dtype=float), c(problem.Q_c), c(problem.q_c), c(sep.M), c(sep.m),
-                            c(sep.z)))
+    return float(_violation(np.ascontiguousarray(u, dtype=float), *_kernel_data(problem)[1]))
+
+
+def _kernel_data(problem: DiscriminationProblem) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+    """The problem's arrays as the compiled kernels take them (C-contiguous), made once per problem:
+    ``(Q_J, q_J, M, m, z)`` of the objective and ``(Q_c, q_c, R, r, s)`` of the constraints."""
+    data = problem.__dict__.get("_kernel_data")
+    if data is None:
+        terms, sep = problem.terms, problem.separation
+        c = np.ascontiguousarray
+        data = (tuple(c(a) for a in (problem.Q_J, problem.q_J, terms.M, terms.m, terms.z)),
+                tuple(c(a) for a in (problem.Q_c, problem.q_c, sep.M, sep.m, sep.z)))
+        object.__setattr__(problem, "_kernel_data", data)
+    return data
+
+
+@njit(cache=True)
+def _checked_point(u, Q_J, q_J, M, m, z, Q_c, q_c, R, r, s):
+    """``(violation, objective)`` at ``u`` by :func:`_violation` and :func:`_objective`;
+    ``(inf, nan)`` when an entry of ``u`` is not finite."""
+    for i in range(u.shape[0]):
+        if not abs(u[i]) < np.inf:
+            return np.inf, np.nan
+    return _violation(u, Q_c, q_c, R, r, s), _objective(u, Q_J, q_J, M, m, z)
+
+
+def checked_point(problem: DiscriminationProblem, u: np.ndarray) -> tuple[float, float]:
+    """``(violation_value(problem, u), objective_value(problem, u))`` in one compiled call, for a
+    float vector ``u`` of length ``n``; ``(inf, nan)`` when an entry of ``u`` is not finite."""
+    objective_data, constraint_data = _kernel_data(problem)
+    violation, objective = _checked_point(np.ascontiguousarray(u, dtype=float), *objective_data,
+                                          *constraint_data)
+    return float(violation), float(objective)
 
 
 class LineData:

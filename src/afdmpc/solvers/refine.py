@@ -76,6 +76,7 @@ FEASIBILITY_TOL = 1e-9
 #: DAQP's primal feasibility tolerance (its default, 1e-6, is too loose for the checks here).
 DAQP_PRIMAL_TOL = 1e-11
 _INF = 1e30  # DAQP's "no bound"
+_NO_F = np.empty(0)  # no linear term to form (see _linearise)
 
 
 @njit(cache=True)
@@ -91,6 +92,35 @@ def _quadratics(u, M, m, z, values, grads):
             grads[k, i] = 2.0 * row
             acc += u[i] * (row + m[k, i])
         values[k] = acc
+
+
+@njit(cache=True)
+def _linearise(u0, M, m, z, values, grads, A, row0, f, lin, weight2):
+    """One QP's data that the point ``u0`` fixes: ``values``, ``grads`` (:func:`_quadratics`),
+    copied into the rows ``row0 ..`` of ``A``; with ``f`` of positive length, ``f[i] = 2 lin_i -
+    weight2 u0_i`` too.  Returns ``min_k values[k]`` (NaN if any is NaN, as numpy's ``min``)."""
+    _quadratics(u0, M, m, z, values, grads)
+    K, n = m.shape
+    lowest = np.inf
+    for k in range(K):
+        v = values[k]
+        if v < lowest or v != v:
+            lowest = v
+        for i in range(n):
+            A[row0 + k, i] = grads[k, i]
+    if f.shape[0]:
+        for i in range(n):
+            f[i] = 2.0 * lin[i] - weight2 * u0[i]
+    return lowest
+
+
+@njit(cache=True)
+def _all_finite(x):
+    """``np.isfinite(x).all()`` for a vector, without its temporaries."""
+    for i in range(x.shape[0]):
+        if not abs(x[i]) < np.inf:
+            return False
+    return True
 
 
 #: How many problem shapes the caches below keep (a controller has one per mode and window count).
@@ -215,6 +245,7 @@ class Refiner:
         scale, Q_plus, Q_minus = _split_of(problem.Q_J)
         self.Q_plus = problem.Q_J if Q_plus is None else Q_plus
         self.Q_minus = Q_minus
+        self._q_J = np.array(problem.q_J, dtype=float)
         self.prox = PROX_WEIGHT * scale
         self.rho = 0.0  # extra proximal weight, set only if some P_k turns out indefinite
         self._rho_checked = False
@@ -287,20 +318,21 @@ class Refiner:
         n, J, K = self.n, self.J, self.K
         weight = self.prox + self.rho
         f = np.empty(self.nx)
-        lin = problem.q_J if self.Q_minus is None else problem.q_J - self.Q_minus @ u0
-        f[:n] = 2.0 * lin - 2.0 * weight * u0
+        # (a writable copy of q_J when Q_J is convex: the kernel then sees one kind of array)
+        lin = self._q_J if self.Q_minus is None else problem.q_J - self.Q_minus @ u0
         A = self.A
         if K:
             grads, values = self._grads, self._values  # grad q_k(u0), q_k(u0)
-            _quadratics(u0, *self._terms, values, grads)  # type: ignore[call-arg]
-            A[J:J + K, :n] = grads
+            # the rows of A and f[:n] = 2 lin - 2 weight u0, in one compiled call
+            lowest = _linearise(u0, *self._terms, values, grads, A, J, f, lin, 2.0 * weight)  # type: ignore[call-arg]
             # tau + grad_k'u >= -q_k(u0) + grad_k'u0
             self.blower[J:J + K] = grads @ u0 - values
-            f[n] = 1.0 - 2.0 * self.prox * -float(values.min())  # max(-values), to the bit
+            f[n] = 1.0 - 2.0 * self.prox * -lowest  # max(-values), to the bit
+        else:
+            f[:n] = 2.0 * lin - 2.0 * weight * u0
         if self.L:
             grads, values = self._sep_grads, self._sep_values
-            _quadratics(u0, *self._sep, values, grads)  # type: ignore[call-arg]
-            A[J + K:, :n] = grads
+            _linearise(u0, *self._sep, values, grads, A, J + K, _NO_F, lin, 0.0)  # type: ignore[call-arg]
             # q_l(u0) + grad_l'(u - u0) >= 1
             self.blower[J + K:] = 1.0 - values + grads @ u0
         # (warm-starting DAQP with the previous active set was tried: it raised the iteration
@@ -313,8 +345,9 @@ class Refiner:
         iterations = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
         if exitflag < 1:
             return None, iterations
-        x = np.asarray(x, dtype=float)
-        if not np.isfinite(x).all():
+        if type(x) is not np.ndarray or x.dtype != np.float64 or x.ndim != 1:
+            x = np.ascontiguousarray(x, dtype=float).reshape(-1)
+        if not _all_finite(x):
             return None, iterations
         return x[:n].copy(), iterations
 
