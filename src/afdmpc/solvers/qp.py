@@ -96,10 +96,19 @@ def solve_tracking_qp(step: TrackingStep, hessian: np.ndarray | None = None,
     x = np.asarray(x, dtype=float)
     if exitflag < 1 or not np.isfinite(x).all():
         return QPResult(None, float("nan"), QPStatus.FAILED, iterations, elapsed, int(exitflag))
-    objective = float(x @ step.Q_J @ x + 2.0 * step.q_J @ x)
-    return QPResult(x, objective, QPStatus.OPTIMAL, iterations, elapsed, int(exitflag))
+    objective = float(x @ step.Q_J @ x + f @ x)  # f = 2 q_J
+    return _optimal(x, objective, iterations, elapsed, int(exitflag))
 
 
+
+
+def _optimal(u: np.ndarray, objective: float, iterations: int, solve_ms: float, exitflag: int) -> QPResult:
+    """``QPResult(u, objective, QPStatus.OPTIMAL, ...)``, its dictionary written at once (the
+    generated ``__init__`` of a frozen dataclass sets each field by ``object.__setattr__``)."""
+    obj = object.__new__(QPResult)
+    obj.__dict__.update(u=u, objective=objective, status=QPStatus.OPTIMAL, iterations=iterations,
+                        solve_ms=solve_ms, exitflag=exitflag)
+    return obj
 
 
 class TrackingQPSolver(Protocol):
@@ -193,4 +202,4 @@ def verified_qp_result(result: object, step: TrackingStep) -> QPResult:
         tol = _QP_TOL * (1.0 + np.abs(Au))
         if (Au < step.lower - tol).any() or (Au > step.upper + tol).any():
             return _FAILED
-    return QPResult(u, _real(result.objective), QPStatus.OPTIMAL, iterations, _real(result.solve_ms), exitflag)
+    return _optimal(u, _real(result.objective), iterations, _real(result.solve_ms), exitflag)
