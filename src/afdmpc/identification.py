@@ -733,6 +733,9 @@ class Identifier:
         self._tie_tol = settings.tie_tol
         self._siso = all(mode.model.is_siso for mode in bank.modes)
         self._m, self._p = bank.n_inputs, bank.n_outputs
+        for mode in bank.modes:  # the vicinities' caches now: they compile their kernels (never inside a step)
+            if mode.is_vicinity:
+                _vicinity_cache(self, mode, cast(Callable[[NDArray], LTIModel], mode.family))
 
     @property
     def window(self) -> int:
@@ -934,11 +937,22 @@ class Identifier:
         cache = _vicinity_cache(self, mode, family)
         centre = cache.centre
         fast = cache.fast
-        solutions: dict[bytes, tuple[SVDFactors, BallLSQ]] = {}  # the fast path's fits of this window
+        # the fast path's fits of this window: the SVD and the solution (numpy), or the Jacobian (compiled)
+        solutions: dict[bytes, tuple[SVDFactors, BallLSQ] | NDArray | None] = {}
+        # the window for the compiled evaluation (one writable buffer: the kernel's argument types)
+        uy = np.concatenate((u, y)) if fast and observed is None and cache.compiled else None
 
         def evaluate(theta: NDArray) -> tuple[LTIModel | None, _ModeFit] | None:
             key = np.ascontiguousarray(theta, dtype=float).tobytes()
             try:
+                if uy is not None:  # one compiled call: lifting, fit and Jacobian (None: the numpy path)
+                    outcome = cache.compiled_fit(key, theta, uy, L, rho_x)
+                    if outcome is not None:
+                        compiled_fit, J = outcome
+                        if not math.isfinite(compiled_fit.vm):
+                            return None
+                        solutions[key] = J
+                        return None, compiled_fit
                 if fast:  # the family's point: no model is built (None), H_L = D_d I
                     point_data = cache.point_data(key, L, theta)
                     if point_data is None:
@@ -969,10 +983,13 @@ class Identifier:
             key = np.ascontiguousarray(theta, dtype=float).tobytes()
             if key not in solutions and evaluate(theta) is None:
                 return None
+            entry = solutions[key]
+            if not isinstance(entry, tuple):  # the compiled evaluation's Jacobian (None: differences)
+                return entry
             derivatives = cache.point_derivatives(key, L, theta)
             if derivatives is None:
                 return None
-            factors, solution = solutions[key]
+            factors, solution = entry
             return _residual_jacobian(factors, solution, derivatives[0], derivatives[1], u, observed)
 
         best_theta: NDArray = centre
@@ -1063,6 +1080,19 @@ class _VicinityCache:
                 point = None
             if point is not None and not np.any(point.E):
                 self._point = family.builder.point  # type: ignore[attr-defined]
+        #: The compiled evaluation (:mod:`afdmpc.identification_kernels`): "pitch" for the pitch
+        #: actuator's closed form, "point" for another family's points, None without a fast path.
+        self.compiled: str | None = None
+        if self._point is not None:
+            from .models import _PitchBuilder
+
+            builder = family.builder  # type: ignore[attr-defined]
+            pitch = isinstance(builder, _PitchBuilder) and type(builder.keywords.get("Ts")) is float
+            self.compiled = "pitch" if pitch and centre is not None and centre.shape == (2,) else "point"
+            self._Ts = float(builder.keywords["Ts"]) if pitch else math.nan
+            _identification_kernels().warm_up()
+        #: Packed points of the compiled evaluation of a family other than the pitch actuator's.
+        self.packed: dict[bytes, tuple[NDArray, int, int, float] | None] = {}
 
     @property
     def fast(self) -> bool:
@@ -1085,6 +1115,41 @@ class _VicinityCache:
         if data is not None and data_key not in self.derivatives:
             self._store(self.derivatives, data_key, derivatives)
         return data
+
+    def compiled_fit(self, key: bytes, theta: NDArray, uy: NDArray, L: int,
+                     rho_x: float) -> tuple[_ModeFit, NDArray | None] | None:
+        """The fit (2) at ``theta`` and the Jacobian of its residual by one compiled call.
+
+        ``uy`` the window's inputs then outputs (no gaps).  Returns the fit and the Jacobian (None
+        where :func:`_residual_jacobian` gives None), or None where the compiled evaluation does
+        not apply (the point is outside the closed form's range or the family's domain, or its
+        lifting or SVD is not finite): the caller then takes the numpy path, the reference.
+        """
+        kernels = _identification_kernels()
+        if self.compiled == "pitch":
+            status, vm, x0, r, J, _, _, jacobian_ok = kernels.pitch_fit(
+                float(theta[0]), float(theta[1]), self._Ts, uy, L, rho_x)
+        else:
+            packed = self.packed.get(key, False)
+            if packed is False:
+                packed = None
+                try:
+                    point = cast(Callable[[NDArray, bool], Any], self._point)(np.array(theta, dtype=float), True)
+                    values = kernels.pack_point(point)
+                    D_d = _static_disturbance(point)
+                    if values is not None and not (_nonzero(point.dE) or _nonzero(point.dD_d)):
+                        packed = (values, int(np.shape(point.A)[0]), int(np.shape(point.dA)[0]), D_d)
+                except _LIFT_ERRORS:
+                    packed = None
+                self._store(self.packed, key, packed)
+            if packed is None:
+                return None
+            status, vm, x0, r, J, _, _, jacobian_ok = kernels.point_fit(packed[0], packed[1], packed[2], packed[3],
+                                                                        uy, L, rho_x)
+        if status != kernels.OK:
+            return None
+        fit = _ModeFit(vm, x0, r, None, r)
+        return fit, (J if jacobian_ok else None)
 
     def point_derivatives(self, key: bytes, L: int, theta: NDArray) -> tuple[NDArray, NDArray] | None:
         """``dW`` (p, L, n) and ``d(H_L^{-1} G_L)`` (p, L, L) at the point ``theta`` (fast path)."""
@@ -1136,6 +1201,13 @@ class _VicinityCache:
             data = None
         self._store(self.data, data_key, data)
         return data
+
+
+def _identification_kernels() -> Any:
+    """:mod:`afdmpc.identification_kernels` (imported on first use: numba only with a vicinity)."""
+    from . import identification_kernels
+
+    return identification_kernels
 
 
 def _vicinity_cache(identifier: Identifier, mode: Mode, family: Callable[[NDArray], LTIModel]) -> _VicinityCache:
