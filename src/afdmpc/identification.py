@@ -1009,11 +1009,21 @@ class Identifier:
         try:
             y_o = y if observed is None else y[observed]
             f_floor = 1e-14 * (1.0 + math.sqrt(y_o.dot(y_o)))  # numpy's norm of a vector, bit for bit
-            best_theta, best_model, best_fit, cache.secant = _ball_search(
-                evaluate, best_theta, best_model, best_fit, centre, radius,
-                self.settings.vicinity_max_iter, f_floor, jacobian if fast else None,
-                cache.secant if accepted else None,
-            )
+            searched = None
+            start_key = np.ascontiguousarray(best_theta, dtype=float).tobytes()
+            if uy is not None and cache.compiled == "pitch" and start_key in solutions \
+                    and not isinstance(solutions[start_key], tuple):  # started at a compiled evaluation
+                searched = _compiled_search(cache, best_theta, best_fit, solutions[start_key], centre, radius,
+                                            self.settings.vicinity_max_iter, f_floor, uy, L, rho_x,
+                                            cache.secant if accepted else None)
+            if searched is not None:
+                best_theta, best_fit, cache.secant = searched
+            else:
+                best_theta, best_model, best_fit, cache.secant = _ball_search(
+                    evaluate, best_theta, best_model, best_fit, centre, radius,
+                    self.settings.vicinity_max_iter, f_floor, jacobian if fast else None,
+                    cache.secant if accepted else None,
+                )
         except (AfdmpcError, ArithmeticError, np.linalg.LinAlgError, ValueError):
             pass  # keep the best point evaluated before the failure
         if best_model is None:  # a point of the fast path: its model (kept by theta across samples)
@@ -1031,6 +1041,28 @@ class Identifier:
                 x_hat += P_d.dot(best_fit.d)
             best_fit = _ModeFit(best_fit.vm, best_fit.x0, best_fit.d, x_hat, best_fit.residual_vector)
         return best_model, _readonly(best_theta), best_fit
+
+
+def _compiled_search(cache: _VicinityCache, theta: NDArray, fit: _ModeFit, J: Any, centre: NDArray, radius: float,
+                     max_iter: int, f_floor: float, uy: NDArray, L: int, rho_x: float,
+                     secant: NDArray | None) -> tuple[NDArray, _ModeFit, NDArray] | None:
+    """:func:`_ball_search` of the pitch actuator's vicinity as one compiled call (None: the numpy search).
+
+    ``J`` the Jacobian of the compiled evaluation at ``theta`` (None: forward differences).
+    Returns ``(theta, fit, S)``.
+    """
+    kernels = _KERNELS if _KERNELS is not None else _identification_kernels()
+    S = secant.copy() if secant is not None and secant.shape == (2, 2) else np.zeros((2, 2))
+    jacobian_ok = J is not None
+    status, theta_end, vm, x0, r, S = kernels.pitch_search(
+        np.array(theta, dtype=float), float(fit.vm), fit.residual_vector, fit.x0,
+        J if jacobian_ok else np.zeros((L, 2)), jacobian_ok, S, np.array(centre, dtype=float), float(radius),
+        int(max_iter), float(f_floor), cache._Ts, uy, L, rho_x)
+    if status != kernels.OK:
+        return None
+    if vm == fit.vm and np.array_equal(theta_end, theta):
+        return theta, fit, S
+    return theta_end, _ModeFit(vm, x0, r, None, r), S
 
 
 #: Largest number of parameter points whose model (and window data) a vicinity keeps for reuse.
@@ -1125,7 +1157,7 @@ class _VicinityCache:
         not apply (the point is outside the closed form's range or the family's domain, or its
         lifting or SVD is not finite): the caller then takes the numpy path, the reference.
         """
-        kernels = _identification_kernels()
+        kernels = _KERNELS if _KERNELS is not None else _identification_kernels()
         if self.compiled == "pitch":
             status, vm, x0, r, J, _, _, jacobian_ok = kernels.pitch_fit(
                 float(theta[0]), float(theta[1]), self._Ts, uy, L, rho_x)
@@ -1203,11 +1235,17 @@ class _VicinityCache:
         return data
 
 
+_KERNELS: Any = None
+
+
 def _identification_kernels() -> Any:
     """:mod:`afdmpc.identification_kernels` (imported on first use: numba only with a vicinity)."""
-    from . import identification_kernels
+    global _KERNELS
+    if _KERNELS is None:
+        from . import identification_kernels
 
-    return identification_kernels
+        _KERNELS = identification_kernels
+    return _KERNELS
 
 
 def _vicinity_cache(identifier: Identifier, mode: Mode, family: Callable[[NDArray], LTIModel]) -> _VicinityCache:

@@ -23,7 +23,7 @@ from numba import njit
 
 from .models import _PITCH_CLOSED_SIGMA, _PITCH_CLOSED_Z, _T_SERIES
 
-__all__ = ["point_fit", "pitch_fit", "pack_point", "warm_up"]
+__all__ = ["point_fit", "pitch_fit", "pitch_search", "pack_point", "warm_up"]
 
 _EPS = float(np.finfo(float).eps)
 
@@ -476,4 +476,231 @@ def warm_up() -> None:
     point_fit(packed, n, p, 2.0, uy, L, math.inf)
     pitch_fit(0.6, 30.0, 0.01, uy, L, 1.0)
     pitch_fit(0.6, -1.0, 0.01, uy, L, 1.0)
+    warm_up_search()
     _WARMED = True
+
+
+# ---------------------------------------------------------------------- the search of the pitch actuator
+#: :data:`afdmpc.identification._SEARCH_RTOL`.
+_SEARCH_RTOL = 1e-10
+#: Status of :func:`pitch_search` when an evaluation left the compiled path (the caller searches again by numpy).
+ABORTED = 2
+
+
+@njit(cache=True)
+def _secular_root_pair(s0, s1, a0, a1, radius, norm_ls):  # pragma: no cover - compiled
+    """:func:`afdmpc.identification._secular_root_pair`, compiled (the same operations)."""
+    eps = 2.220446049250313e-16
+    inverse_radius = 1.0 / radius
+    lower = 0.0
+    upper = math.sqrt(a0 * a0 + a1 * a1) * inverse_radius
+    lam = 0.0
+    f = 1.0 / norm_ls - inverse_radius
+    y0 = a0 / s0
+    y1 = a1 / s1
+    tol = 4.0 * eps
+    for _ in range(200):
+        q0 = y0 * y0
+        q1 = y1 * y1
+        phi = q0 + q1
+        derivative = (q0 / (s0 + lam) + q1 / (s1 + lam)) / (phi * math.sqrt(phi))
+        if f < 0.0:
+            if lam > lower:
+                lower = lam
+        elif lam < upper:
+            upper = lam
+        step = -f / derivative if derivative > 0.0 else math.inf
+        candidate = lam + step
+        if not (lower <= candidate <= upper) or not math.isfinite(candidate):
+            candidate = 0.5 * (lower + upper)
+        if f == 0.0 or abs(step) <= tol * lam or upper - lower <= tol * upper:
+            if lower <= candidate <= upper:
+                lam = candidate
+            break
+        lam = candidate
+        y0 = a0 / (s0 + lam)
+        y1 = a1 / (s1 + lam)
+        f = 1.0 / math.sqrt(y0 * y0 + y1 * y1) - inverse_radius
+    return lam
+
+
+@njit(cache=True)
+def _model_eigen(JJ, S):  # pragma: no cover - compiled
+    """:func:`afdmpc.identification._model_eigen` of two parameters: ``ok``, eigenvalues, vectors."""
+    kappa = np.zeros(2)
+    Q = np.zeros((2, 2))
+    a = JJ[0, 0] + S[0, 0]
+    b = 0.5 * ((JJ[0, 1] + S[0, 1]) + (JJ[1, 0] + S[1, 0]))
+    c = JJ[1, 1] + S[1, 1]
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+        return False, kappa, Q
+    mean = 0.5 * (a + c)
+    radius = math.hypot(0.5 * (a - c), b)
+    large = mean + radius if mean >= 0.0 else mean - radius
+    other = (a * c - b * b) / large if large != 0.0 else 0.0
+    if mean >= 0.0:
+        kappa[0], kappa[1] = other, large
+    else:
+        kappa[0], kappa[1] = large, other
+    phi = 0.5 * math.atan2(2.0 * b, a - c)
+    cos = math.cos(phi)
+    sin = math.sin(phi)
+    Q[0, 0], Q[0, 1], Q[1, 0], Q[1, 1] = -sin, cos, cos, sin
+    return True, kappa, Q
+
+
+@njit(cache=True)
+def _ball_model_step(Q, kappa, mu, offset, g, radius):  # pragma: no cover - compiled
+    """:func:`afdmpc.identification._ball_model_step` of two parameters."""
+    k = kappa + mu
+    offset_q = Q.T.copy().dot(offset)
+    g_q = Q.T.copy().dot(g)
+    beta = k * offset_q - g_q
+    k_min = k[0]
+    scale = max(abs(k[1]), 1e-300)
+    if k_min > 1e-12 * scale:
+        y = beta / k
+        norm = math.sqrt(np.dot(y, y))
+        shift = 0.0
+    else:
+        shift = 1e-12 * scale - k_min
+        y = beta / (k + shift)
+        norm = math.sqrt(np.dot(y, y))
+        if norm <= radius:
+            if radius > 0.0:
+                y = y.copy()
+                sign = y[0] if y[0] != 0.0 else 1.0
+                y[0] += math.copysign(math.sqrt(max(radius * radius - (norm * norm - y[0] * y[0]), 0.0)) - abs(y[0]),
+                                      sign)
+            norm = radius + 1.0
+            shift = math.nan
+    if norm > radius and not math.isnan(shift):
+        if radius == 0.0:
+            y = np.zeros_like(y)
+        else:
+            k_shifted = k + shift
+            lam = _secular_root_pair(k_shifted[0], k_shifted[1], beta[0], beta[1], radius, norm)
+            y = beta / (k_shifted + lam)
+            norm_y = math.sqrt(np.dot(y, y))
+            if norm_y > 0.0:
+                y = y * (radius / norm_y)
+    z = Q.dot(y)
+    delta_q = y - offset_q
+    predicted = -(np.dot(g_q, delta_q) + 0.5 * np.dot(kappa * delta_q, delta_q))
+    return z, predicted
+
+
+@njit(cache=True)
+def _secant_update(S, s, y_sharp):  # pragma: no cover - compiled
+    """:func:`afdmpc.identification._secant_update`, compiled."""
+    d = y_sharp - S.dot(s)
+    ds = np.dot(d, s)
+    if not abs(ds) > 1e-8 * math.sqrt(np.dot(d, d) * np.dot(s, s)) or not math.isfinite(ds):
+        return S
+    updated = S + np.outer(d, d) / ds
+    return updated if math.isfinite(updated.sum()) else S
+
+
+@njit(cache=True)
+def pitch_search(theta, f, r, x0, J0, jacobian_ok, S, centre, radius, max_iter, f_floor, Ts, uy, L,
+                 rho_x):  # pragma: no cover - compiled
+    r""":func:`afdmpc.identification._ball_search` of the pitch actuator's vicinity, every evaluation compiled.
+
+    Starts at ``theta`` with its fit (``f = V_M``, the residual ``r``, ``x0``) and the Jacobian
+    ``J0`` of :func:`pitch_fit` there (or forward differences where ``jacobian_ok`` is False),
+    ``S`` the secant term to start from.  Returns ``(status, theta, f, x0, r, S)``: status
+    :data:`OK`, or :data:`ABORTED` when an evaluation left the closed form's range (the caller then
+    runs the numpy search from the same start).
+    """
+    eps = 2.220446049250313e-16
+    J = J0.copy()
+    have_previous = False
+    previous_theta = theta.copy()
+    previous_J = J0.copy()
+    mu = 0.0
+    for _ in range(max_iter):
+        if f <= f_floor:
+            break
+        if not jacobian_ok:  # forward differences (backwards where forward fails)
+            J = np.empty((L, 2))
+            failed = False
+            for j in range(2):
+                h = 1e-7 * max(1.0, abs(theta[j]))
+                step_theta = theta.copy()
+                step_theta[j] += h
+                status, vm, _, r_step, _, _, _, _ = pitch_fit(step_theta[0], step_theta[1], Ts, uy, L, rho_x)
+                if status != OK:
+                    return ABORTED, theta, f, x0, r, S
+                if not math.isfinite(vm):
+                    step_theta[j] = theta[j] - h
+                    h = -h
+                    status, vm, _, r_step, _, _, _, _ = pitch_fit(step_theta[0], step_theta[1], Ts, uy, L, rho_x)
+                    if status != OK:
+                        return ABORTED, theta, f, x0, r, S
+                    if not math.isfinite(vm):
+                        failed = True
+                        break
+                for t in range(L):
+                    J[t, j] = (r_step[t] - r[t]) / h
+            if failed:
+                break
+        g = J.T.copy().dot(r)
+        if have_previous:
+            S = _secant_update(S, theta - previous_theta, (J - previous_J).T.copy().dot(r))
+        JJ = J.T.copy().dot(J)
+        scale = JJ[0, 0] + JJ[1, 1]
+        if not scale > 0.0 or not math.isfinite(scale):
+            break
+        ok, kappa, Q = _model_eigen(JJ, S)
+        if not ok:
+            S = np.zeros((2, 2))
+            ok, kappa, Q = _model_eigen(JJ, S)
+            if not ok:
+                break
+        offset = theta - centre
+        step_tol = 4.0 * eps * (1.0 + math.sqrt(np.dot(theta, theta)))
+        half_f2 = 0.5 * f * f
+        improved = False
+        done = False
+        for _attempt in range(10):
+            z, predicted = _ball_model_step(Q, kappa, mu, offset, g, radius)
+            candidate = centre + z
+            step = candidate - theta
+            if math.sqrt(np.dot(step, step)) <= step_tol or predicted <= _SEARCH_RTOL * 2.0 * half_f2:
+                done = True
+                break
+            status, vm, x0_new, r_new, J_new, _, _, ok_new = pitch_fit(candidate[0], candidate[1], Ts, uy, L, rho_x)
+            if status != OK:
+                return ABORTED, theta, f, x0, r, S
+            if math.isfinite(vm) and vm < f:
+                achieved = half_f2 - 0.5 * vm * vm
+                previous_theta, previous_J = theta, J
+                have_previous = True
+                theta = candidate
+                f, x0, r, J, jacobian_ok = vm, x0_new, r_new, J_new, ok_new
+                mu = 0.0 if achieved >= 0.25 * predicted else 0.1 * mu
+                done = achieved <= _SEARCH_RTOL * f * f
+                improved = True
+                break
+            if S[0, 0] != 0.0 or S[0, 1] != 0.0 or S[1, 0] != 0.0 or S[1, 1] != 0.0:
+                S = np.zeros((2, 2))
+                ok, kappa, Q = _model_eigen(JJ, S)
+                if not ok:
+                    break
+                continue
+            mu = max(10.0 * mu, 1e-8 * scale)
+        if done or not improved:
+            break
+    return OK, theta, f, x0, r, S
+
+
+def warm_up_search() -> None:
+    """Compile (or load) :func:`pitch_search` for the argument types of the search."""
+    L = 4
+    uy = np.array([0.1, -0.2, 0.3, 0.1, 0.0, 0.004, 0.02, 0.05])
+    theta, centre = np.array([0.6, 20.0]), np.array([0.6, 20.0])
+    for rho_x in (50.0, 1e-3):
+        status, vm, x0, r, J, _, _, ok = pitch_fit(theta[0], theta[1], 0.01, uy, L, rho_x)
+        for jacobian_ok in (ok, False):
+            pitch_search(theta.copy(), vm, r, x0, J, jacobian_ok, np.zeros((2, 2)), centre, 2.0, 20, 1e-14,
+                         0.01, uy, L, rho_x)
