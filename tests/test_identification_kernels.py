@@ -126,3 +126,42 @@ def test_no_identification_kernel_is_compiled_inside_a_vicinity_run():
     after = _signatures()
     new = {key: sigs - before.get(key, set()) for key, sigs in after.items() if sigs - before.get(key, set())}
     assert not new, f"compiled inside the loop: {new}"
+
+
+class _OtherBuilder:
+    """A family with a fast path that is not the pitch actuator's builder (the generic compiled evaluation)."""
+
+    def __call__(self, theta):
+        from afdmpc.models import _pitch_from_theta
+
+        return _pitch_from_theta(theta, TS, "other")
+
+    def point(self, theta, derivatives=False):
+        from afdmpc.models import _pitch_point
+
+        return _pitch_point(theta[0], theta[1], TS, derivatives)
+
+
+def test_generic_compiled_evaluation_in_a_search_agrees_with_the_reference():
+    from afdmpc.models import ModelFamily
+
+    family = ModelFamily(_OtherBuilder(), ("zeta", "omega"))
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        centre = np.array([rng.uniform(0.3, 0.9), rng.uniform(5.0, 12.0)])
+        radius = rng.uniform(0.3, 1.5)
+        plant = pitch_actuator(*(centre + rng.standard_normal(2) * radius), TS)
+        u = np.clip(np.cumsum(rng.standard_normal(10)) * 0.4, -2.0, 2.0)
+        y = plant.simulate(u, rng.uniform(-0.2, 0.2, 2))[0] + 1e-2 * rng.standard_normal(10)
+        answers = []
+        for compiled in (True, False):
+            bank = ModelBank((Mode.vicinity("v", family, tuple(centre), radius),))
+            identifier = Identifier(bank, IdentificationSettings(10, 50.0))
+            cache = identification._vicinity_cache(identifier, bank.modes[0], family)
+            assert cache.compiled == "point"
+            if not compiled:
+                cache.compiled = None
+            fit = identifier.fit(u, y, 0)
+            answers.append((np.asarray(fit.thetas[0]), float(fit.vm[0])))
+        np.testing.assert_allclose(answers[0][0], answers[1][0], rtol=1e-9)
+        assert answers[0][1] == pytest.approx(answers[1][1], rel=1e-9, abs=1e-12)

@@ -1162,8 +1162,9 @@ class _VicinityCache:
             status, vm, x0, r, J, _, _, jacobian_ok = kernels.pitch_fit(
                 float(theta[0]), float(theta[1]), self._Ts, uy, L, rho_x)
         else:
-            packed = self.packed.get(key, False)
-            if packed is False:
+            if key in self.packed:
+                packed = self.packed[key]
+            else:
                 packed = None
                 try:
                     point = cast(Callable[[NDArray, bool], Any], self._point)(np.array(theta, dtype=float), True)
