@@ -98,7 +98,7 @@ from ..sdp import (
 )
 from . import ipm as _ipm_module
 from .certificate import _certificate, _primal_check, _row_values
-from .generation import WorkingSetMemory, active_rows, hinted_working_set, violated_rows
+from .generation import WorkingSetMemory, active_rows, check_rows, hinted_working_set, rows_per_round
 from .layout import FastLayout, _trace_scale, layout
 
 __all__ = ["solve", "warm_up", "warm_up_step_kernels", "FastLayout", "layout", "CG_MIN_ROWS", "CG_CHECK_GAPS",
@@ -185,6 +185,20 @@ def _run_resumable(lay: FastLayout, F, F_rhs, F_s, tol, feas_tol, max_iter, trac
                                          float(check_tol), state, int(it0))
 
 
+def _run_generation(lay: FastLayout, F, F_rhs, F_s, tol, feas_tol, max_iter, trace_scale, deadline, state,
+                    t_index, s_index, per_round: int, feas_margin: float, can_grow: bool, t_values, s_values):
+    """One subproblem of constraint generation, :func:`.ipm.ipm_generation` (cold when ``state`` is None)."""
+    it0 = 0 if state is None else 1
+    if state is None:
+        state = _cold_state(lay.m, F.shape[0] + lay.n_low)
+    with np.errstate(all="ignore"):
+        return _ipm_module.ipm_generation(
+            lay.C, F, F_rhs, F_s, lay.V, lay.term_ptr, lay.term_a, lay.term_b, lay.term_c, lay.low_rhs,
+            lay.low_slack, lay.use_s, float(tol), float(feas_tol), int(max_iter), float(trace_scale),
+            float(deadline), np.array(CG_CHECK_GAPS, dtype=float), state, it0, lay.T, lay.S, lay.S_rhs,
+            t_index, s_index, int(per_round), float(feas_margin), bool(can_grow), t_values, s_values)
+
+
 def _restart_state(lay: FastLayout, state, old: tuple[np.ndarray, np.ndarray], new: tuple[np.ndarray, np.ndarray],
                    t_values: np.ndarray, s_values: np.ndarray, trace_scale: float):
     """The start of the next subproblem from the checkpoint ``state`` of the last one.
@@ -251,18 +265,10 @@ def _solve_rows(data: SDPData, lay: FastLayout, use_cg: bool, tol: float, feas_t
             status, iterations, _best, U, y, s, _info = _run_kernel(data, lay, F, F_rhs, F_s, tol, feas_tol,
                                                                     max_iter, trace_scale, deadline)
         else:
-            it0, grown = (1, None) if state is not None else (0, None)
-            for check in (*CG_CHECK_GAPS, 0.0):
-                status, iterations, _best, U, y, s, _info, state = _run_resumable(
-                    lay, F, F_rhs, F_s, tol, feas_tol, max_iter, trace_scale, deadline, check, state, it0)
-                if status != _ipm_module.CHECKPOINT:
-                    break
-                _row_values(lay.T, lay.S, state.U, t_values, s_values)
-                grown = violated_rows(t_values, s_values, lay.S_rhs, float(state.s[0]), t_index, s_index, rounds,
-                                      lay.m, feas_margin)
-                if grown is not None and rounds < _CG_MAX_ROUNDS:
-                    break
-                grown, it0 = None, iterations
+            status, iterations, _best, U, y, s, _info, state, t_next, s_next = _run_generation(
+                lay, F, F_rhs, F_s, tol, feas_tol, max_iter, trace_scale, deadline, state, t_index, s_index,
+                rows_per_round(rounds, lay.m), feas_margin, rounds < _CG_MAX_ROUNDS, t_values, s_values)
+            grown = (t_next, s_next) if status == _ipm_module.CHECKPOINT else None
             if grown is not None:
                 total_iterations += iterations
                 if time.perf_counter() >= deadline:
@@ -287,9 +293,9 @@ def _solve_rows(data: SDPData, lay: FastLayout, use_cg: bool, tol: float, feas_t
             gave_up = True
             continue
         state = None  # after a solve to the tolerance the next subproblem starts cold
-        _row_values(lay.T, lay.S, U, t_values, s_values)
-        grown = violated_rows(t_values, s_values, lay.S_rhs, float(s), t_index, s_index, rounds, lay.m,
-                              feas_margin)
+        found, t_next, s_next = check_rows(lay.T, lay.S, lay.S_rhs, U, float(s), t_index, s_index,
+                                           rows_per_round(rounds, lay.m), feas_margin, t_values, s_values)
+        grown = (t_next, s_next) if found else None
         if grown is None:
             if memory is not None and status == _CONVERGED:
                 memory.remember(data, *active_rows(y[:F.shape[0]], t_index, s_index))

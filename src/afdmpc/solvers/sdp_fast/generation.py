@@ -10,11 +10,13 @@ solves that smaller SDP, checks every row at its solution and adds the violated 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from ..sdp import SDPData
+from .certificate import _row_values
 
 __all__ = ["initial_working_set", "violated_rows", "WorkingSetMemory", "hinted_working_set", "active_rows",
-           "CG_INITIAL", "CG_PER_ROUND"]
+           "CG_INITIAL", "CG_PER_ROUND", "check_rows", "rows_per_round"]
 
 CG_INITIAL = 0.25  # the first working set: this fraction of n + 1 rows of each kind (at least 4)
 CG_PER_ROUND = 0.25  # rows added per round: this fraction of n + 1 (at least 4), doubled after round 3
@@ -95,6 +97,48 @@ def violated_rows(t_values: np.ndarray, s_values: np.ndarray, S_rhs: np.ndarray,
     if s_new.size > per_round:
         s_new = s_new[np.argsort((s_values - S_rhs)[s_new])[:per_round]]
     return _union(t_index, t_new, K), _union(s_index, s_new, L)
+
+
+def rows_per_round(rounds: int, m: int) -> int:
+    """The most rows of each kind :func:`violated_rows` adds in round ``rounds``."""
+    return max(4, int(CG_PER_ROUND * m)) * 2 ** max(0, rounds - 3)
+
+
+@njit(cache=True)
+def _smallest(values, candidates, per_round):
+    """The sorted ``per_round`` entries of ``candidates`` with the smallest ``values`` (all if fewer)."""
+    if candidates.shape[0] <= per_round:
+        return candidates
+    order = np.argsort(values[candidates])
+    return np.sort(candidates[order[:per_round]])
+
+
+@njit(cache=True)
+def _merge(index, new, size):
+    member = np.zeros(size, dtype=np.bool_)
+    member[index] = True
+    member[new] = True
+    return np.flatnonzero(member)
+
+
+@njit(cache=True)
+def check_rows(T, S, S_rhs, U, s, t_index, s_index, per_round, feas_margin, t_values, s_values):
+    """:func:`violated_rows` at ``U`` compiled, with the row values (written into ``t_values``,
+    ``s_values``): returns ``(found, next terms, next separation rows)`` (the working set
+    unchanged when nothing is violated)."""
+    _row_values(T, S, U, t_values, s_values)
+    K, L = t_values.shape[0], s_values.shape[0]
+    t_out = t_values < s - feas_margin * (1.0 + abs(s))
+    t_out[t_index] = False
+    s_out = s_values < S_rhs - feas_margin * (1.0 + S_rhs)
+    s_out[s_index] = False
+    t_new = np.flatnonzero(t_out)
+    s_new = np.flatnonzero(s_out)
+    if t_new.shape[0] == 0 and s_new.shape[0] == 0:
+        return False, t_index, s_index
+    t_new = _smallest(t_values, t_new, per_round)
+    s_new = _smallest(s_values - S_rhs, s_new, per_round)
+    return True, _merge(t_index, t_new, K), _merge(s_index, s_new, L)
 
 
 def _union(index: np.ndarray, new: np.ndarray, size: int) -> np.ndarray:

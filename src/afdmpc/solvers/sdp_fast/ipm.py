@@ -28,10 +28,11 @@ import numpy as np
 from numba import njit
 
 from .clock import now
+from .generation import check_rows
 from .linalg import REASSOCIATE, _chol_solve, _cholesky, _lower_inverse, _max_step_chol, _max_step_vec
 from .operators import _apply_A, _apply_At, _low_values, _schur, _solve_bordered, _sym_step
 
-__all__ = ["ipm", "ipm_resumable", "Iterate", "CHECKPOINT", "CONVERGED", "MAX_ITER", "INFEASIBLE", "UNBOUNDED",
+__all__ = ["ipm", "ipm_resumable", "ipm_generation", "Iterate", "CHECKPOINT", "CONVERGED", "MAX_ITER", "INFEASIBLE", "UNBOUNDED",
            "STALLED", "FAILED", "FAILED_SCHUR", "TIME_LIMIT"]
 
 # status codes of the compiled kernel
@@ -514,3 +515,41 @@ def ipm_resumable(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs
     info = X.best[_B_INFO:]
     status, it = _iterate(P, X, W, info, it0, gap_tol, feas_tol, max_iter, trace_scale, deadline, check_tol)
     return status, it, int(X.best[_B_IT]), X.best_U, X.best_y, X.best[_B_S], info.copy(), X
+
+
+@njit(cache=True, fastmath=REASSOCIATE)
+def ipm_generation(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s,
+                   gap_tol, feas_tol, max_iter, trace_scale, deadline, check_tols, state, it0,
+                   T, S, S_rhs, t_index, s_index, per_round, feas_margin, can_grow, t_values, s_values):
+    """One subproblem of constraint generation: :func:`ipm_resumable` stopped at each checkpoint
+    ``check_tols`` (decreasing), where the rows left out are checked (:func:`.generation.check_rows`
+    with ``T``, ``S``, ``S_rhs``, the working set ``t_index``, ``s_index`` and the row values written
+    into ``t_values``, ``s_values``); resumed in place when none is violated (or ``can_grow`` is
+    False), so the iterates are those of :func:`ipm_resumable` and its resumption.
+
+    Returns ``(status, iterations, best iteration, U, y, s, info, state, next terms, next
+    separation rows)``; ``status`` is ``CHECKPOINT`` exactly when violated rows were found (the
+    next working set), and ``state`` is then the checkpoint's iterate."""
+    P = _rows(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s)
+    m, nf, nv, ny = C.shape[0], F.shape[0], V.shape[0], P.b.shape[0]
+    W = _workspace(m, nf, nv, ny)
+    if it0 <= 0:
+        X = _start(P, trace_scale)
+        it0 = 1
+    else:
+        X = state
+    info = X.best[_B_INFO:]
+    status = MAX_ITER
+    it = it0
+    for c in range(check_tols.shape[0] + 1):
+        check = check_tols[c] if c < check_tols.shape[0] else 0.0
+        status, it = _iterate(P, X, W, info, it0, gap_tol, feas_tol, max_iter, trace_scale, deadline, check)
+        if status != CHECKPOINT:
+            break
+        found, t_next, s_next = check_rows(T, S, S_rhs, X.U, X.s[0], t_index, s_index, per_round, feas_margin,
+                                           t_values, s_values)
+        if found and can_grow:
+            return (status, it, int(X.best[_B_IT]), X.best_U, X.best_y, X.best[_B_S], info.copy(), X,
+                    t_next, s_next)
+        it0 = it
+    return status, it, int(X.best[_B_IT]), X.best_U, X.best_y, X.best[_B_S], info.copy(), X, t_index, s_index
