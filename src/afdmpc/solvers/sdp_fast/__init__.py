@@ -207,37 +207,14 @@ def _restart_state(lay: FastLayout, state, old: tuple[np.ndarray, np.ndarray], n
     checkpoint (at least ``sqrt(mu)``: it is violated there) and the multiplier ``mu / w``; then
     the point is moved :data:`CG_RESTART_BLEND` of the way to the cold start of :func:`.ipm._start`
     (interior, and better centred than the checkpoint's iterate for the new rows)."""
-    m, nl = lay.m, lay.n_low
     (t_old, s_old), (t_new, s_new) = old, new
-    nf_old, k_new = t_old.size + s_old.size, t_new.size
-    nf_new = k_new + s_new.size
-    slack_old = np.concatenate([np.ones(nf_old), lay.low_slack])
-    mu = (float(np.sum(state.U * state.Z)) + float(np.dot(slack_old * state.w, state.y))) / (m + slack_old.sum())
-    s0 = float(state.s[0])
-    w = np.empty(nf_new + nl)
-    w[:k_new] = t_values[t_new] - s0
-    w[k_new:nf_new] = s_values[s_new] - lay.S_rhs[s_new]
-    np.maximum(w[:nf_new], math.sqrt(max(mu, 0.0)), out=w[:nf_new])
-    y = np.empty(nf_new + nl)
-    y[:nf_new] = mu / w[:nf_new]
-    kept = np.concatenate([np.searchsorted(t_new, t_old), k_new + np.searchsorted(s_new, s_old)])
-    w[kept] = state.w[:nf_old]
-    y[kept] = state.y[:nf_old]
-    w[nf_new:] = state.w[nf_old:]
-    y[nf_new:] = state.y[nf_old:]
-    slack = np.concatenate([np.ones(nf_new), lay.low_slack])
-    y_cold = slack.copy()
-    if lay.use_s:
-        y_cold[:k_new] = 1.0 / k_new
-    b = CG_RESTART_BLEND
+    slack_old = np.concatenate([np.ones(t_old.size + s_old.size), lay.low_slack])
+    mu = ((float(np.sum(state.U * state.Z)) + float(np.dot(slack_old * state.w, state.y)))
+          / (lay.m + slack_old.sum()))
     normC = math.sqrt(float(np.sum(lay.C * lay.C)))
-    eye = np.eye(m)
-    best = np.zeros(10)
-    best[0] = best[3] = np.inf
-    U = (1.0 - b) * state.U + (b * trace_scale) * eye
-    Z = (1.0 - b) * state.Z + (b * (1.0 + normC)) * eye
-    return _ipm_module.Iterate(U, Z, (1.0 - b) * w + b * slack, (1.0 - b) * y + b * y_cold, state.s.copy(),
-                               np.empty((m, m)), np.empty(nf_new + nl), best)
+    return _ipm_module.restart_iterate(state, mu, t_values, s_values, lay.S_rhs, t_old, s_old, t_new, s_new,
+                                       lay.low_slack, bool(lay.use_s), float(trace_scale), normC,
+                                       float(CG_RESTART_BLEND))
 
 
 def _solve_rows(data: SDPData, lay: FastLayout, use_cg: bool, tol: float, feas_tol: float, max_iter: int,

@@ -32,7 +32,7 @@ from .generation import check_rows
 from .linalg import REASSOCIATE, _chol_solve, _cholesky, _lower_inverse, _max_step_chol, _max_step_vec
 from .operators import _apply_A, _apply_At, _low_values, _schur, _solve_bordered, _sym_step
 
-__all__ = ["ipm", "ipm_resumable", "ipm_generation", "Iterate", "CHECKPOINT", "CONVERGED", "MAX_ITER", "INFEASIBLE", "UNBOUNDED",
+__all__ = ["ipm", "ipm_resumable", "ipm_generation", "restart_iterate", "Iterate", "CHECKPOINT", "CONVERGED", "MAX_ITER", "INFEASIBLE", "UNBOUNDED",
            "STALLED", "FAILED", "FAILED_SCHUR", "TIME_LIMIT"]
 
 # status codes of the compiled kernel
@@ -553,3 +553,67 @@ def ipm_generation(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rh
                     t_next, s_next)
         it0 = it
     return status, it, int(X.best[_B_IT]), X.best_U, X.best_y, X.best[_B_S], info.copy(), X, t_index, s_index
+
+
+@njit(cache=True)
+def restart_iterate(X, mu, t_values, s_values, S_rhs, t_old, s_old, t_new, s_new, low_slack, use_s, trace_scale,
+                    normC, blend):
+    """The start of the next subproblem of constraint generation from the checkpoint ``X`` of the
+    last one (the working set ``t_old``, ``s_old`` grown to ``t_new``, ``s_new``, sorted; ``mu`` the
+    checkpoint's complementarity): the rows kept keep their slacks and multipliers, an added row
+    gets its slack at the checkpoint (at least ``sqrt(mu)``) and the multiplier ``mu / w``, then
+    the point is moved ``blend`` of the way to the cold start of :func:`_start`.  Elementwise in
+    the order of the numpy expressions (no contraction)."""
+    m = X.U.shape[0]
+    nl = low_slack.shape[0]
+    kt_old = t_old.shape[0]
+    nf_old = kt_old + s_old.shape[0]
+    k_new = t_new.shape[0]
+    nf_new = k_new + s_new.shape[0]
+    ny = nf_new + nl
+    s0 = X.s[0]
+    floor = math.sqrt(max(mu, 0.0))
+    w = np.empty(ny)
+    y = np.empty(ny)
+    for i in range(k_new):
+        w[i] = t_values[t_new[i]] - s0
+    for i in range(s_new.shape[0]):
+        w[k_new + i] = s_values[s_new[i]] - S_rhs[s_new[i]]
+    for i in range(nf_new):
+        if floor != floor or w[i] < floor:  # np.maximum (NaN propagates)
+            w[i] = floor
+        y[i] = mu / w[i]
+    for j in range(kt_old):
+        pos = np.searchsorted(t_new, t_old[j])
+        w[pos] = X.w[j]
+        y[pos] = X.y[j]
+    for j in range(s_old.shape[0]):
+        pos = k_new + np.searchsorted(s_new, s_old[j])
+        w[pos] = X.w[kt_old + j]
+        y[pos] = X.y[kt_old + j]
+    for r in range(nl):
+        w[nf_new + r] = X.w[nf_old + r]
+        y[nf_new + r] = X.y[nf_old + r]
+    a = 1.0 - blend
+    cu = blend * trace_scale
+    cz = blend * (1.0 + normC)
+    U = np.empty((m, m))
+    Z = np.empty((m, m))
+    for p in range(m):
+        for q in range(m):
+            e = 1.0 if p == q else 0.0
+            U[p, q] = a * X.U[p, q] + cu * e
+            Z[p, q] = a * X.Z[p, q] + cz * e
+    w_out = np.empty(ny)
+    y_out = np.empty(ny)
+    for i in range(ny):
+        slack = 1.0 if i < nf_new else low_slack[i - nf_new]
+        cold = slack
+        if use_s and i < k_new:
+            cold = 1.0 / k_new
+        w_out[i] = a * w[i] + blend * slack
+        y_out[i] = a * y[i] + blend * cold
+    best = np.zeros(10)
+    best[_B_MERIT] = np.inf
+    best[_B_PINF] = np.inf
+    return Iterate(U, Z, w_out, y_out, X.s.copy(), np.empty((m, m)), np.empty(ny), best)
