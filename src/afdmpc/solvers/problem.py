@@ -326,7 +326,7 @@ def _built(cls: type, values: Mapping[str, Any]) -> Any:
     if not names.issuperset(values):
         unknown = sorted(set(values) - names)
         raise TypeError(f"{cls.__name__}.__init__() got an unexpected keyword argument {unknown[0]!r}")
-    obj = object.__new__(cls)
+    obj: Any = object.__new__(cls)
     state = obj.__dict__
     state.update(defaults)
     state.update(values)
