@@ -180,7 +180,7 @@ def objective_value(problem: DiscriminationProblem, u: np.ndarray) -> float:
 
     On the hot path of the solvers: a few microseconds instead of the tens of an einsum.
     """
-    return float(_objective(np.ascontiguousarray(u, dtype=float), *_kernel_data(problem)[0]))
+    return float(_objective(_point(u), *_kernel_data(problem)[0]))
 
 
 @njit(cache=True)
@@ -212,7 +212,20 @@ def violation_value(problem: DiscriminationProblem, u: np.ndarray) -> float:
 
     ``inf`` when a row is not finite at ``u`` (an overflow is no feasible point).
     """
-    return float(_violation(np.ascontiguousarray(u, dtype=float), *_kernel_data(problem)[1]))
+    return float(_violation(_point(u), *_kernel_data(problem)[1]))
+
+
+def _frozen_copy(a: np.ndarray) -> np.ndarray:
+    """A C-contiguous read-only float copy: every problem passes its arrays to the kernels with the
+    same flags, so that each kernel has one specialisation, compiled by the warm-up."""
+    out = np.array(a, dtype=float, order="C")
+    out.setflags(write=False)
+    return out
+
+
+def _point(u: np.ndarray) -> np.ndarray:
+    """``u`` as a fresh writable C-contiguous float vector (one specialisation of the kernels)."""
+    return np.array(u, dtype=float, order="C")
 
 
 def _kernel_data(problem: DiscriminationProblem) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
@@ -221,7 +234,7 @@ def _kernel_data(problem: DiscriminationProblem) -> tuple[tuple[np.ndarray, ...]
     data = problem.__dict__.get("_kernel_data")
     if data is None:
         terms, sep = problem.terms, problem.separation
-        c = np.ascontiguousarray
+        c = _frozen_copy
         data = (tuple(c(a) for a in (problem.Q_J, problem.q_J, terms.M, terms.m, terms.z)),
                 tuple(c(a) for a in (problem.Q_c, problem.q_c, sep.M, sep.m, sep.z)))
         object.__setattr__(problem, "_kernel_data", data)
@@ -242,7 +255,7 @@ def checked_point(problem: DiscriminationProblem, u: np.ndarray) -> tuple[float,
     """``(violation_value(problem, u), objective_value(problem, u))`` in one compiled call, for a
     float vector ``u`` of length ``n``; ``(inf, nan)`` when an entry of ``u`` is not finite."""
     objective_data, constraint_data = _kernel_data(problem)
-    violation, objective = _checked_point(np.ascontiguousarray(u, dtype=float), *objective_data,
+    violation, objective = _checked_point(_point(u), *objective_data,
                                           *constraint_data)
     return float(violation), float(objective)
 

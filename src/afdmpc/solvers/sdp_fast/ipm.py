@@ -495,6 +495,23 @@ def ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slac
     return status, it, int(X.best[_B_IT]), X.best_U, X.best_y, X.best[_B_S], info
 
 
+@njit(cache=True)
+def _prepared(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s, trace_scale,
+              state, it0):
+    """The rows, the workspace and the iterate of a run of :func:`_iterate`: started cold
+    (``it0 <= 0``; ``state`` ignored) or resumed from the checkpoint ``state`` at ``it0``.
+    Returns ``(P, W, X, it0)``, ``it0`` the first iteration to run."""
+    P = _rows(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s)
+    m, nf, nv, ny = C.shape[0], F.shape[0], V.shape[0], P.b.shape[0]
+    W = _workspace(m, nf, nv, ny)
+    if it0 <= 0:
+        X = _start(P, trace_scale)
+        it0 = 1
+    else:
+        X = state
+    return P, W, X, it0
+
+
 @njit(cache=True, fastmath=REASSOCIATE)
 def ipm_resumable(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s,
                   gap_tol, feas_tol, max_iter, trace_scale, deadline, check_tol, state, it0):
@@ -504,14 +521,8 @@ def ipm_resumable(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs
     right shapes when ``it0 = 0``: it is then ignored) and ``it0`` the iteration it stopped at.
     Returns ``(status, iterations, best iteration, U, y, s, info, state)``; ``info`` is the
     best iterate's, written into ``state`` too (the last entries of ``state.best``)."""
-    P = _rows(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s)
-    m, nf, nv, ny = C.shape[0], F.shape[0], V.shape[0], P.b.shape[0]
-    W = _workspace(m, nf, nv, ny)
-    if it0 <= 0:
-        X = _start(P, trace_scale)
-        it0 = 1
-    else:
-        X = state
+    P, W, X, it0 = _prepared(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s,
+                             trace_scale, state, it0)
     info = X.best[_B_INFO:]
     status, it = _iterate(P, X, W, info, it0, gap_tol, feas_tol, max_iter, trace_scale, deadline, check_tol)
     return status, it, int(X.best[_B_IT]), X.best_U, X.best_y, X.best[_B_S], info.copy(), X
@@ -530,14 +541,8 @@ def ipm_generation(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rh
     Returns ``(status, iterations, best iteration, U, y, s, info, state, next terms, next
     separation rows)``; ``status`` is ``CHECKPOINT`` exactly when violated rows were found (the
     next working set), and ``state`` is then the checkpoint's iterate."""
-    P = _rows(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s)
-    m, nf, nv, ny = C.shape[0], F.shape[0], V.shape[0], P.b.shape[0]
-    W = _workspace(m, nf, nv, ny)
-    if it0 <= 0:
-        X = _start(P, trace_scale)
-        it0 = 1
-    else:
-        X = state
+    P, W, X, it0 = _prepared(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s,
+                             trace_scale, state, it0)
     info = X.best[_B_INFO:]
     status = MAX_ITER
     it = it0

@@ -62,7 +62,8 @@ def warm_up_step_kernels(problem: DiscriminationProblem | None = None) -> None:
     argument type a control step uses: the problem's arrays as :class:`LineData` and
     :class:`Refiner` hold them (see :func:`_variants`; pass a step's own ``problem`` to cover
     exactly its types), points writable or read-only."""
-    from ..randomization import SEPARATION_TOL, LineData, _line_minimum_at, randomize
+    from ..randomization import SEPARATION_TOL, LineData, _line_minimum_at, checked_point, objective_value, \
+        randomize, violation_value
     from ..refine import Refiner, _quadratics
 
     for variant in _variants(_tiny_problem() if problem is None else problem):
@@ -75,10 +76,33 @@ def warm_up_step_kernels(problem: DiscriminationProblem | None = None) -> None:
                                  lines.s, SEPARATION_TOL)
             for M, m, z in (refiner._terms, refiner._sep):
                 _quadratics(u, M, m, z, np.empty(M.shape[0]), np.empty((M.shape[0], n)))
+            checked_point(variant, u)
+            objective_value(variant, u)
+            violation_value(variant, u)
         for U in _both(np.eye(n + 1)):
             randomize(variant, U, 3, 0, line_data=lines)
         for start in _both(np.full(n, 0.9)):
             refiner.run(start)
+
+
+def _warm_up_restart(data) -> None:
+    """Constraint generation's restart from a checkpoint (:func:`._restart_state`), which a tiny
+    instance does not reach by itself: one subproblem on a working set of one term, then the
+    restart with one more term, with the argument types of a real round."""
+    from . import _restart_state, _run_generation
+    from .layout import _trace_scale, layout
+
+    lay = layout(data)
+    trace_scale = _trace_scale(data)
+    t_index, s_index = np.arange(1, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    t_values, s_values = np.empty(lay.K), np.empty(lay.L)
+    F, F_rhs, F_s = lay.full_rows(t_index, s_index)
+    out = _run_generation(lay, F, F_rhs, F_s, 1e-9, 1e-8, 60, trace_scale, time.perf_counter() + 60.0, None,
+                          t_index, s_index, 1, 1e-6, True, t_values, s_values)
+    state = out[7]
+    grown = (np.arange(2, dtype=np.int64), np.arange(min(1, lay.L), dtype=np.int64))
+    with np.errstate(all="ignore"):
+        _restart_state(lay, state, (t_index, s_index), grown, t_values, s_values, trace_scale)
 
 
 def warm_up(*, step_kernels: bool = True, fallback: bool = True) -> None:
@@ -93,6 +117,7 @@ def warm_up(*, step_kernels: bool = True, fallback: bool = True) -> None:
     solve(data, constraint_generation=False)
     solve(data, deadline=time.perf_counter() + 60.0)
     solve(data, deadline=time.perf_counter() - 1.0)
+    _warm_up_restart(data)
     infeasible = relax(_tiny_problem(separation_level=-50.0))  # u'u - 50 >= 1: no u in the box
     solve(infeasible)
     # the certificate's repair path: multipliers whose Z is slightly indefinite
@@ -105,6 +130,6 @@ def warm_up(*, step_kernels: bool = True, fallback: bool = True) -> None:
         try:
             solve_sdp(data, "clarabel")
         except ImportError:  # pragma: no cover - clarabel is a core dependency
-            pass
+            checked_point(variant, u)
     if step_kernels:
         warm_up_step_kernels()
