@@ -339,3 +339,30 @@ def test_four_mode_bank_isolates_every_phase():
     assert all(m == 0 for m in declared[10:30])
     assert all(m == 2 for m in declared[45:60])
     assert all(m == 3 for m in declared[75:])
+
+
+def test_a_young_noise_estimate_does_not_lock_out_the_true_level():
+    """The outlier gate of the online estimate uses the Student-t quantile of the estimate's degrees
+    of freedom: when the first errors happen to be small, the later ones at the true level are not
+    all rejected as outliers (with a fixed 5-sigma gate, some runs in a hundred kept an estimate
+    several times too small for 4 T_b samples, and read the true level as a misfit)."""
+    sigma = 0.005
+    worst = 1.0
+    for seed in range(60):
+        rows = closed_loop(lambda k: NORMAL, 40, sigma, seed=seed)
+        results = run_diagnoser(rows)
+        worst = min(worst, results[-1].noise_sigma / sigma, 1.0 / (results[-1].noise_sigma / sigma))
+    assert worst > 0.5
+
+
+def test_outlier_thresholds_are_student_quantiles_of_the_normal_tail():
+    import scipy.stats
+
+    from afdmpc.diagnosis import outlier_thresholds
+
+    t = outlier_thresholds(500)
+    assert np.all(np.isinf(t[:2]))
+    assert np.all(np.diff(t[2:]) < 0) and t[-1] > 5.0
+    tail = 2 * scipy.stats.norm.sf(5.0)
+    for n in (3, 11, 101, 500):
+        assert 2 * scipy.stats.t.sf(t[n], n - 1) == pytest.approx(tail, rel=1e-6)

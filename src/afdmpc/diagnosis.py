@@ -107,8 +107,9 @@ over the last ``noise_window`` standardised errors :math:`z = e_s(t) / \sqrt{q_s
 *selected* mode ``s`` of (3) (whose choice does not depend on :math:`\hat\sigma`, so the estimate
 cannot feed back on itself), never below ``noise_floor`` times the largest :math:`|y|` seen.
 A median ignores any minority of outliers (transients after a switch, glitches); since a glitch
-also spoils the ``T_b`` fits whose window holds it, an error beyond 5 estimated standard
-deviations leaves out the errors of the next ``T_b`` samples too (unless nearly every error
+also spoils the ``T_b`` fits whose window holds it, an error beyond 5 standard deviations
+(the Student-t quantile of the same tail probability while the estimate is young,
+:func:`outlier_thresholds`) leaves out the errors of the next ``T_b`` samples too (unless nearly every error
 is left out for ``4 T_b`` samples in a row: then the level itself has moved and the data are
 taken).  Missing samples simply contribute nothing.
 
@@ -146,6 +147,7 @@ the array); the memory is fixed at construction
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, fields
 from typing import Any, cast
@@ -167,14 +169,38 @@ __all__ = [
     "prediction_variance",
     "cusum_threshold",
     "misfit_variance",
+    "outlier_thresholds",
     "diagnose",
 ]
 
 _EPS = np.finfo(float).eps
 #: ``Phi^{-1}(3/4)``: the median of ``|z|`` for a standard normal ``z``.
 _MEDIAN_ABS_NORMAL = 0.6744897501960817
-#: A standardised error beyond this many estimated standard deviations is an outlier.
+#: A standardised error beyond this many standard deviations is an outlier (of a known level;
+#: with an estimated level, the Student-t quantile of the same tail probability,
+#: :func:`outlier_threshold`).
 _OUTLIER_Z = 5.0
+
+
+@functools.lru_cache(maxsize=8)
+def outlier_thresholds(n_max: int) -> NDArray[np.float64]:
+    r"""``out[n]``: the outlier threshold on ``|z| / sigma_hat`` when ``sigma_hat`` rests on ``n``
+    errors, for ``n = 0 .. n_max``: the quantile of a Student-t with ``n - 1`` degrees of freedom
+    (those of the likelihood) whose two-sided tail probability is a normal's beyond
+    :data:`_OUTLIER_Z`, :math:`2 (1 - \Phi(5)) = 5.7 \cdot 10^{-7}`; ``inf`` below two errors.
+
+    A threshold of 5 estimated standard deviations from a handful of errors would call the true
+    level an outlier whenever the first errors happen to be small (the median of three is below a
+    fifth of the level in about 4 % of runs), and the gate would then keep the estimate there.
+    The quantile is about 1,300 at 2 degrees of freedom, 11 at 10, 5.3 at 100 and tends to 5."""
+    import scipy.stats
+
+    out = np.full(n_max + 1, math.inf)
+    if n_max >= 2:
+        dof = np.arange(1, n_max, dtype=float)
+        out[2:] = scipy.stats.t.isf(scipy.stats.norm.sf(_OUTLIER_Z), dof)
+    out.setflags(write=False)  # shared between diagnosers (cached)
+    return out
 #: Measurements beyond this magnitude are glitches, treated as missing (as the controller does).
 _Y_LIMIT = 1e100
 #: The misfit odds are kept below this (a posterior of 1 - 1e-12): finite whatever the data.
@@ -558,6 +584,7 @@ class Diagnoser:
                                 field="initial_mode")
         self.bank = bank
         self.settings = settings
+        self._outlier_z = outlier_thresholds(settings.noise_window)
         self.window = window
         N = bank.N
         self._N = N
@@ -630,6 +657,7 @@ class Diagnoser:
         # noise estimate: ring buffer of |z| of the selected mode
         self._absz = np.empty((s.noise_window, self._n_out) if self._block else s.noise_window)
         self._n_absz = 0
+        self._sigma_n = 0  # the number of errors behind _sigma_hat
         self._next_absz = 0
         self._fresh = 0
         self._sigma_hat: Any = np.full(self._n_out, math.nan) if self._block else math.nan
@@ -829,11 +857,14 @@ class Diagnoser:
         # An outlier spoils the fits of the T_b windows that hold it, hence their errors too:
         # those are left out, unless nearly everything is (then the level itself has moved).
         # With several outputs the rule looks at the largest standardised error.
+        # The threshold is the Student-t quantile of the estimate's degrees of freedom
+        # (outlier_thresholds): a young estimate is not trusted to call the true level an outlier.
         sigma = self._sigma_hat
+        limit = self._outlier_z[self._sigma_n]
         if block:
-            outlier = bool(np.isfinite(sigma).all() and (absz > _OUTLIER_Z * sigma).any())
+            outlier = bool(np.isfinite(sigma).all() and (absz > limit * sigma).any())
         else:
-            outlier = math.isfinite(sigma) and absz > _OUTLIER_Z * sigma
+            outlier = math.isfinite(sigma) and absz > limit * sigma
         if outlier:
             self._tainted = self.window + 1
         if self._tainted > 0:
@@ -853,6 +884,7 @@ class Diagnoser:
             recent = self._absz[: self._n_absz]
             median = np.median(recent, axis=0) if block else _median(recent)
             self._sigma_hat = median / _MEDIAN_ABS_NORMAL
+            self._sigma_n = self._n_absz
             self._fresh = 0
 
     def _floor(self) -> float:

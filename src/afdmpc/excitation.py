@@ -103,6 +103,7 @@ little separation and a pair below :data:`PAIR_CUTOFF` drops out of the problem.
 from __future__ import annotations
 
 import math
+
 import numpy as np
 from numpy.typing import NDArray
 

@@ -7,14 +7,15 @@ Three methods:
     one, Algorithm 1 (:mod:`.randomization`, exact line searches).
 ``"refined"`` (the default)
     ``"sdr"``, then the convex-concave refinement of :mod:`.refine` from the best point found and
-    from the next best distinct ones (``n_starts`` in all); never worse than ``"sdr"`` with the
-    same draws.  When the relaxed centre ``phi`` is itself feasible and within ``1e-9``
-    (relative, the SDP's tolerance) of the certified bound, it is returned at once, without the
-    draws (the generator is advanced as they would have advanced it).  A step whose certified relative gap is still above ``bb_gap`` then goes to the
-    branch and bound of :mod:`.branch_bound` (the relaxation already solved is its root, the
-    refined point its incumbent) for what is left of the time limit (``branch_bound``:
-    ``"deadline"`` by default, i.e. only when the call has one); the better point and the higher
-    certified bound are kept, so it never returns a worse point than the refinement alone.
+    from the next best distinct ones (``n_starts`` in all); never worse than ``"sdr"`` with the same
+    draws.  When the relaxed centre ``phi`` is itself feasible and within ``1e-9`` (relative, the
+    SDP's tolerance) of the certified bound, it is returned at once, without the draws (the
+    generator is advanced as they would have advanced it).  A step whose certified relative gap is
+    still above ``bb_gap`` then goes to the branch and bound of :mod:`.branch_bound` (the relaxation
+    already solved is its root, the refined point its incumbent) for what is left of the time limit
+    (``branch_bound``: ``"deadline"`` by default, i.e. only when the call has one); the better point
+    and the higher certified bound are kept, so it never returns a worse point than the refinement
+    alone.
 ``"global"``
     Spatial branch and bound by SCIP (:mod:`.global_`), a yardstick for small instances.
 

@@ -97,7 +97,7 @@ from ..sdp import (
     failed_solution,
 )
 from . import ipm as _ipm_module
-from .certificate import _certificate, _primal_check, _row_values
+from .certificate import _certificate, _primal_check
 from .generation import WorkingSetMemory, active_rows, check_rows, hinted_working_set, rows_per_round
 from .layout import FastLayout, _trace_scale, layout
 

@@ -32,8 +32,8 @@ from .generation import check_rows
 from .linalg import REASSOCIATE, _chol_solve, _cholesky, _lower_inverse, _max_step_chol, _max_step_vec
 from .operators import _apply_A, _apply_At, _low_values, _schur, _solve_bordered, _sym_step
 
-__all__ = ["ipm", "ipm_resumable", "ipm_generation", "restart_iterate", "Iterate", "CHECKPOINT", "CONVERGED", "MAX_ITER", "INFEASIBLE", "UNBOUNDED",
-           "STALLED", "FAILED", "FAILED_SCHUR", "TIME_LIMIT"]
+__all__ = ["ipm", "ipm_resumable", "ipm_generation", "restart_iterate", "Iterate", "CHECKPOINT", "CONVERGED",
+           "MAX_ITER", "INFEASIBLE", "UNBOUNDED", "STALLED", "FAILED", "FAILED_SCHUR", "TIME_LIMIT"]
 
 # status codes of the compiled kernel
 CONVERGED, MAX_ITER, INFEASIBLE, UNBOUNDED, STALLED, FAILED, FAILED_SCHUR, TIME_LIMIT = 0, 1, 2, 3, 4, 5, 6, 7

@@ -62,8 +62,15 @@ def warm_up_step_kernels(problem: DiscriminationProblem | None = None) -> None:
     argument type a control step uses: the problem's arrays as :class:`LineData` and
     :class:`Refiner` hold them (see :func:`_variants`; pass a step's own ``problem`` to cover
     exactly its types), points writable or read-only."""
-    from ..randomization import SEPARATION_TOL, LineData, _line_minimum_at, checked_point, objective_value, \
-        randomize, violation_value
+    from ..randomization import (
+        SEPARATION_TOL,
+        LineData,
+        _line_minimum_at,
+        checked_point,
+        objective_value,
+        randomize,
+        violation_value,
+    )
     from ..refine import Refiner, _quadratics
 
     for variant in _variants(_tiny_problem() if problem is None else problem):
@@ -130,6 +137,6 @@ def warm_up(*, step_kernels: bool = True, fallback: bool = True) -> None:
         try:
             solve_sdp(data, "clarabel")
         except ImportError:  # pragma: no cover - clarabel is a core dependency
-            checked_point(variant, u)
+            pass
     if step_kernels:
         warm_up_step_kernels()
