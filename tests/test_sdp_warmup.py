@@ -89,3 +89,18 @@ def test_no_kernel_is_compiled_by_constraint_generation_after_the_warm_up():
     """A bank of four models (K = 60 terms): the working sets, the checkpoint and the resumed
     subproblem, with and without the memory of active rows, reuse the warm-up's kernels."""
     _in_new_process("check_constraint_generation()")
+
+
+def check_heap_frozen() -> None:
+    import gc
+
+    from afdmpc.controller import Controller
+
+    scenario = afdmpc.load_scenario("pitch-fault")
+    assert gc.get_freeze_count() == 0
+    Controller(scenario.bank, scenario.controller.replace(kind="discriminating"))
+    assert gc.get_freeze_count() > 10_000  # imports and warm-up in the permanent generation
+
+
+def test_the_warm_up_freezes_the_heap_so_a_full_collection_stays_short():
+    _in_new_process("check_heap_frozen()")

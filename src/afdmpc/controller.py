@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import enum
 import functools
+import gc
 import math
 import numbers
 import time
@@ -345,6 +346,12 @@ class Controller:
             self._budget_s = budget
         self.reset()
         _WARMED.add(key)
+        # Everything imported and warmed so far (some 150,000 objects: numba's, scipy's, ours) goes
+        # to the permanent generation of the garbage collector: a full collection scans what was
+        # allocated since, not the whole process (about 40 ms on the benchmark machine, where a
+        # step takes 1-6 ms), and so cannot land a pause of that size in a step.
+        gc.collect()
+        gc.freeze()
 
     @property
     def u_prev(self) -> Any:
