@@ -193,12 +193,13 @@ def outlier_thresholds(n_max: int) -> NDArray[np.float64]:
     level an outlier whenever the first errors happen to be small (the median of three is below a
     fifth of the level in about 4 % of runs), and the gate would then keep the estimate there.
     The quantile is about 1,300 at 2 degrees of freedom, 11 at 10, 5.3 at 100 and tends to 5."""
-    import scipy.stats
+    import scipy.special  # (not scipy.stats: its import alone takes about half a second)
 
     out = np.full(n_max + 1, math.inf)
     if n_max >= 2:
         dof = np.arange(1, n_max, dtype=float)
-        out[2:] = scipy.stats.t.isf(scipy.stats.norm.sf(_OUTLIER_Z), dof)
+        tail = scipy.special.ndtr(-_OUTLIER_Z)  # one side, computed in the lower tail (no 1 - p)
+        out[2:] = -scipy.special.stdtrit(dof, tail)
     out.setflags(write=False)  # shared between diagnosers (cached)
     return out
 #: Measurements beyond this magnitude are glitches, treated as missing (as the controller does).
