@@ -178,7 +178,7 @@ _EPS = np.finfo(float).eps
 _MEDIAN_ABS_NORMAL = 0.6744897501960817
 #: A standardised error beyond this many standard deviations is an outlier (of a known level;
 #: with an estimated level, the Student-t quantile of the same tail probability,
-#: :func:`outlier_threshold`).
+#: :func:`outlier_thresholds`).
 _OUTLIER_Z = 5.0
 
 
@@ -191,7 +191,7 @@ def outlier_thresholds(n_max: int) -> NDArray[np.float64]:
 
     A threshold of 5 estimated standard deviations from a handful of errors would call the true
     level an outlier whenever the first errors happen to be small (the median of three is below a
-    fifth of the level in about 4 % of runs), and the gate would then keep the estimate there.
+    fifth of the level in about 3 % of runs), and the gate would then keep the estimate there.
     The quantile is about 1,300 at 2 degrees of freedom, 11 at 10, 5.3 at 100 and tends to 5."""
     import scipy.special  # (not scipy.stats: its import alone takes about half a second)
 
