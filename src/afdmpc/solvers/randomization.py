@@ -216,9 +216,13 @@ def violation_value(problem: DiscriminationProblem, u: np.ndarray) -> float:
 
 
 def _frozen_copy(a: np.ndarray) -> np.ndarray:
-    """A C-contiguous read-only float copy: every problem passes its arrays to the kernels with the
-    same flags, so that each kernel has one specialisation, compiled by the warm-up."""
-    out = np.array(a, dtype=float, order="C")
+    """``a`` as a C-contiguous read-only float array: a read-only view when it is C-contiguous
+    float already (no copy), else a copy.  Every problem passes its arrays to the kernels with
+    the same flags, so that each kernel has one specialisation, compiled by the warm-up."""
+    if type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous:
+        out = a.view()
+    else:
+        out = np.array(a, dtype=float, order="C")
     out.setflags(write=False)
     return out
 
