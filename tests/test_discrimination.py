@@ -259,6 +259,31 @@ def test_terms_matrices_do_not_depend_on_the_measurement():
     np.testing.assert_array_equal(a.z[: disc.M], 0.0)
 
 
+@pytest.mark.parametrize("form", ["min", "weighted"])
+def test_the_terms_shift_is_where_a_window_is_one_step_later(form):
+    """Row k at t and row k + shift at t + 1 are the same quadratic of the same inputs."""
+    weights = [1.0, 0.3, 2.0] if form == "weighted" else None
+    disc = Discriminator(random_bank(11, 3), window=4, horizon=6, rho_x=0.4, form=form, weights=weights)
+    rng = np.random.default_rng(3)
+    u = rng.uniform(-2, 2, 30)
+    for t in (3, 7, 12):
+        now, later = disc.terms(t, u[:t], scale=3.0), disc.terms(t + 1, u[:t + 1], scale=3.0)
+        assert now.shift == later.shift == disc.n_forms
+        assert len(now) == len(later)
+        np.testing.assert_allclose(now.values(u[t:t + 6])[:len(now) - now.shift],
+                                   later.values(u[t + 1:t + 7])[now.shift:], rtol=1e-9, atol=1e-12)
+    assert disc.terms_next(7, u[:7]).shift == 0  # the last window: another stretch of inputs at t + 1
+
+
+def test_a_shift_must_be_a_non_negative_integer():
+    M, m, z = np.zeros((2, 3, 3)), np.zeros((2, 3)), np.zeros(2)
+    assert QuadraticTerms(M, m, z).shift == 0
+    assert QuadraticTerms(M, m, z, np.int64(2)).shift == 2
+    for bad in (-1, 1.5, True, "2"):
+        with pytest.raises(ProblemError, match="shift"):
+            QuadraticTerms(M, m, z, bad)
+
+
 @settings(max_examples=40, deadline=None)
 @given(
     t=st.integers(0, 12),

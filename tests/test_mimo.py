@@ -348,6 +348,19 @@ def test_block_gamma_against_a_direct_construction(seed):
                                    rtol=1e-9, atol=1e-10)
 
 
+def test_block_terms_shift_by_one_window_per_step():
+    """With m inputs too, row k at t and row k + shift at t + 1 are the same quadratic of the same inputs."""
+    rng = np.random.default_rng(22)
+    m, T_b, T_f = 2, 4, 6
+    disc = Discriminator([random_mimo(rng, 3, m, 2, name=f"m{k}") for k in range(3)], T_b, T_f, rho_x=1.0)
+    u = rng.standard_normal((30, m))
+    for t in (3, 9):
+        now, later = disc.terms(t, u[:t]), disc.terms(t + 1, u[:t + 1])
+        assert now.shift == disc.n_forms == 3
+        np.testing.assert_allclose(now.values(u[t:t + T_f].reshape(-1))[:len(now) - now.shift],
+                                   later.values(u[t + 1:t + 1 + T_f].reshape(-1))[now.shift:], rtol=1e-9, atol=1e-12)
+
+
 @pytest.mark.parametrize("form", ["min", "weighted"])
 def test_block_terms_are_v_d_of_the_future_windows(form):
     rng = np.random.default_rng(21)

@@ -641,3 +641,52 @@ def test_memory_of_active_rows_starts_the_next_working_set():
     assert memory.hint(relax(problems[0])) is None
     with pytest.raises(SettingsError, match="^memory"):
         solve_sdp(other, "fast", memory={})
+
+
+def test_the_shift_carries_the_remembered_rows_one_step_on():
+    """The hint is the rows active last time and where the terms' shift moves them (inside range)."""
+    from dataclasses import replace
+
+    from afdmpc.solvers.sdp_fast.generation import hinted_working_set
+
+    data = replace(relax(example_problem(np.random.default_rng(73), 10, 10, 4)), term_shift=6)
+    assert data.K == 60
+    memory = sdp_fast.WorkingSetMemory()
+    memory.remember(data, np.array([1, 5, 57]), np.zeros(0, dtype=np.int64))
+    t_index, s_index = hinted_working_set(data, memory)
+    assert t_index.tolist() == [1, 5, 7, 11, 57] and s_index.size == 0
+    t_index, _ = hinted_working_set(replace(data, term_shift=0), memory)
+    assert t_index.tolist() == [1, 5, 57]
+
+
+def test_carrying_the_active_rows_saves_rounds_of_constraint_generation_in_a_closed_loop():
+    """The relaxations a controller meets on a bank of four models: with the shifted hint the
+    bounds are those without it, and constraint generation needs fewer iterations in all."""
+    from dataclasses import replace
+
+    from afdmpc.bench import bank_scenario
+    from afdmpc.controller import Controller
+    from afdmpc.simulation import simulate
+
+    scenario = bank_scenario(4, 10, 10, steps=40, noise=0.005)
+    controller = Controller(scenario.bank, scenario.controller)
+    problems = []
+    solve = controller._solve
+
+    def recording(problem, **options):
+        problems.append(problem)
+        return solve(problem, **options)
+
+    controller._solve = recording
+    simulate(scenario, controller=controller, seed=1)
+    carried, kept = sdp_fast.WorkingSetMemory(), sdp_fast.WorkingSetMemory()
+    iterations = {"carried": 0, "kept": 0}
+    for problem in problems[12:]:  # every window filled: the same shape from step to step
+        data = relax(problem)
+        assert data.term_shift == 6
+        a = sdp_fast.solve(data, memory=carried)
+        b = sdp_fast.solve(replace(data, term_shift=0), memory=kept)
+        assert relative(a.lower_bound, b.lower_bound) < REL_TOL
+        iterations["carried"] += a.iterations
+        iterations["kept"] += b.iterations
+    assert iterations["carried"] < 0.9 * iterations["kept"], iterations

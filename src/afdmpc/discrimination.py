@@ -515,12 +515,13 @@ class Discriminator:
             raise ProblemError(f"scale: must be non-negative and finite, got {scale}")
         return scale
 
-    def _terms(self, first: int, last: int, hist: np.ndarray, scale: float) -> QuadraticTerms:
+    def _terms(self, first: int, last: int, hist: np.ndarray, scale: float, shift: int) -> QuadraticTerms:
         T_f = self.horizon * self.n_inputs  # the length of u_f
         quad = self._quad[first:last].reshape(-1, T_f, T_f)
         cross = self._cross[first:last] @ hist  # (I, K, T_f)
         const = (self._const[first:last] @ hist) @ hist  # (I, K)
-        return QuadraticTerms.unchecked(scale * quad, scale * cross.reshape(-1, T_f), scale * const.reshape(-1))
+        return QuadraticTerms.unchecked(scale * quad, scale * cross.reshape(-1, T_f), scale * const.reshape(-1),
+                                        shift)
 
     def terms(self, t: int, u_past, scale: float = 1.0) -> QuadraticTerms:
         """Quadratics of ``u_f`` whose minimum is ``scale * bar V_D(u_f)`` (eq. 12).
@@ -528,7 +529,9 @@ class Discriminator:
         Term ``k = (i-1) K + j`` is ``scale * v_j(Psi_i u_f + psi_i)`` with ``v_j`` the ``j``-th
         quadratic of :attr:`gram`: ``M_k = scale Psi_i'A_j Psi_i``, ``m_k = scale Psi_i'A_j psi_i``,
         ``z_k = scale psi_i'A_j psi_i``.  Min form: one term per (window, pair); weighted form:
-        one per window.  Only ``m_k`` and ``z_k`` are computed per call.
+        one per window.  Only ``m_k`` and ``z_k`` are computed per call.  Window ``i`` at ``t`` is
+        window ``i + 1`` at ``t + 1`` (the same inputs), so the terms' ``shift`` is the number of
+        terms per window, :attr:`n_forms`.
 
         Parameters
         ----------
@@ -540,7 +543,7 @@ class Discriminator:
         t = self._check_time(t)
         scale = self._scale(scale)
         hist = self._history(t, u_past)
-        return self._terms(0, min(self.window, t + 1), hist, scale)
+        return self._terms(0, min(self.window, t + 1), hist, scale, self.n_forms)
 
     def terms_next(self, t: int, u_past, scale: float = 1.0) -> QuadraticTerms:
         """The quadratics of constraint (11): window ``i = min(T_b, t+1)`` only.
@@ -552,7 +555,7 @@ class Discriminator:
         scale = self._scale(scale)
         hist = self._history(t, u_past)
         i = min(self.window, t + 1)
-        return self._terms(i - 1, i, hist, scale)
+        return self._terms(i - 1, i, hist, scale, 0)  # the same window index, not the same inputs
 
     def bar_v_d(self, u_f: np.ndarray, t: int, u_past) -> float:
         """``bar V_D(u_f) = min_{i <= min(T_b, t+1)} V_D(u_{D,i})`` of eq. (12), from its definition.

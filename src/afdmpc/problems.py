@@ -477,6 +477,7 @@ def discrimination_problem(kind: ControllerKind, polytope: TrackingStep, discrim
             np.concatenate([base.M, np.zeros((1, n, n))]),
             np.concatenate([base.m, np.zeros((1, n))]),
             np.concatenate([base.z, [soft_penalty]]),
+            base.shift,  # the constant term, last, may be carried onto a window's row: one row more
         )
     elif kind is ControllerKind.HARD_NEXT:
         separation = discriminator.terms_next(t, u_past, scale=1.0)
@@ -512,5 +513,6 @@ def _weighted_pairs(terms: QuadraticTerms, weights: np.ndarray, M: int) -> Quadr
     if not keep.any():
         return terms
     scale = 1.0 / per_term[keep]
+    shift = int(np.count_nonzero(keep[:M])) if terms.shift == M else 0  # the pairs kept per window
     return QuadraticTerms.unchecked(terms.M[keep] * scale[:, None, None], terms.m[keep] * scale[:, None],
-                                    terms.z[keep] * scale)
+                                    terms.z[keep] * scale, shift)

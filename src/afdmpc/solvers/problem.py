@@ -85,13 +85,26 @@ def _vector(name: str, value: object) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class QuadraticTerms:
-    """A stack of quadratics ``u'M_k u + 2 m_k'u + z_k``: ``M`` (K, n, n), ``m`` (K, n), ``z`` (K,)."""
+    """A stack of quadratics ``u'M_k u + 2 m_k'u + z_k``: ``M`` (K, n, n), ``m`` (K, n), ``z`` (K,).
+
+    ``shift`` (a hint, 0: none) says how the rows move in a closed loop: row ``k`` of this step
+    is row ``k + shift`` of the next step's stack of the same length (the same quadratic of the
+    same inputs, counted from a time one sample earlier).  The discrimination terms of (12)-(13)
+    are ordered by window and one window later is the same stretch of inputs, so their shift is
+    the number of terms per window; constraint generation uses it to carry the active rows of
+    one relaxation over to the next (:class:`~afdmpc.solvers.sdp_fast.WorkingSetMemory`).  The
+    values of a problem never depend on it.
+    """
 
     M: np.ndarray
     m: np.ndarray
     z: np.ndarray
+    shift: int = 0
 
     def __post_init__(self) -> None:
+        if isinstance(self.shift, bool) or not isinstance(self.shift, numbers.Integral) or self.shift < 0:
+            raise ProblemError(f"shift: expected a non-negative integer, got {self.shift!r}", field="terms")
+        object.__setattr__(self, "shift", int(self.shift))
         M = _as_float_array("terms", self.M, 3)
         m = _as_float_array("terms", self.m, 2)
         z = _as_float_array("terms", self.z, 1)
@@ -108,12 +121,13 @@ class QuadraticTerms:
         object.__setattr__(self, "z", z)
 
     @classmethod
-    def unchecked(cls, M: np.ndarray, m: np.ndarray, z: np.ndarray) -> QuadraticTerms:
+    def unchecked(cls, M: np.ndarray, m: np.ndarray, z: np.ndarray, shift: int = 0) -> QuadraticTerms:
         """Wrap arrays the library built itself, skipping the checks (the per-step hot path)."""
         obj = object.__new__(cls)
         object.__setattr__(obj, "M", M)
         object.__setattr__(obj, "m", m)
         object.__setattr__(obj, "z", z)
+        object.__setattr__(obj, "shift", shift)
         return obj
 
     @classmethod

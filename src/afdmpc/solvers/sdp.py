@@ -116,6 +116,10 @@ class SDPData:
         is ``inf`` (and the direction zero) when the rows do not bound ``u``.
     tighten
         Whether the RLT rows are present.
+    term_shift, separation_shift
+        The ``shift`` of the problem's terms and separation constraints
+        (:class:`~afdmpc.solvers.problem.QuadraticTerms`): where a row of ``T`` (of ``S``) will
+        be in the next closed-loop step's relaxation, a hint for constraint generation only.
     """
 
     n: int
@@ -129,6 +133,8 @@ class SDPData:
     rlt_sign: np.ndarray
     objective_scale: float
     tighten: bool = False
+    term_shift: int = 0
+    separation_shift: int = 0
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     # -- sizes ------------------------------------------------------------------------------
@@ -369,6 +375,8 @@ def relax(problem: DiscriminationProblem, *, tighten: bool = False) -> SDPData:
         rlt_sign=sign,
         objective_scale=scale,
         tighten=bool(tighten),
+        term_shift=terms.shift,
+        separation_shift=sep.shift,
     )
 
 

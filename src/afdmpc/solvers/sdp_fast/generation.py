@@ -184,13 +184,24 @@ class WorkingSetMemory:
         self._rows.clear()
 
 
+def _carried(index: np.ndarray, shift: int, size: int) -> np.ndarray:
+    """``index`` and, for a positive ``shift``, the rows ``index + shift`` below ``size`` (sorted)."""
+    if not shift or not index.size:
+        return index
+    moved = index + shift
+    return _union(index, moved[moved < size], size)
+
+
 def hinted_working_set(data: SDPData, memory: WorkingSetMemory | None) -> tuple[np.ndarray, np.ndarray]:
-    """The first working set: the remembered active rows of this shape (at least one row), else
-    :func:`initial_working_set`."""
+    """The first working set: the remembered active rows of this shape and where the data's
+    shifts carry them (``term_shift``, ``separation_shift``: the same rows one step later), at
+    least one row; else :func:`initial_working_set`."""
     hint = None if memory is None else memory.hint(data)
     if hint is None or hint[0].size + hint[1].size == 0:
         return initial_working_set(data)
     t_index, s_index = hint
+    t_index = _carried(t_index, data.term_shift, data.K)
+    s_index = _carried(s_index, data.separation_shift, data.L)
     if data.K and not t_index.size:  # the epigraph needs at least one term
         t_index = initial_working_set(data)[0]
     return t_index, s_index
