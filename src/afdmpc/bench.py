@@ -38,7 +38,6 @@ from .models import ModelBank, pitch_actuator
 from .scenario import PlantPhase, Reference, Scenario
 from .settings import ControllerKind, ControllerSettings
 from .simulation import simulate
-from .solvers.discrimination_solver import solve_discrimination
 from .solvers.problem import DiscriminationProblem
 from .solvers.randomization import randomize_reference
 
@@ -131,11 +130,16 @@ def bench_case(case: BenchCase, episodes: int = 3, reference_steps: int = 60, se
     settings = scenario.controller.replace(n_draws=case.n_draws)
     captured: list[tuple] = []
 
-    def recording(problem, **kw):
-        t0 = time.perf_counter()
-        res = solve_discrimination(problem, **kw)
-        captured.append((problem, res, 1e3 * (time.perf_counter() - t0)))
-        return res
+    def recording(solve: Callable[..., Any]) -> Callable[..., Any]:
+        """The controller's own solver (its warm-up and its memory of active rows kept), timed."""
+
+        def solve_and_record(problem, **kw):
+            t0 = time.perf_counter()
+            res = solve(problem, **kw)
+            captured.append((problem, res, 1e3 * (time.perf_counter() - t0)))
+            return res
+
+        return solve_and_record
 
     # compile and warm the caches outside the timed runs
     simulate(scenario, settings, steps=15, seed=seed + 1000)
@@ -143,7 +147,8 @@ def bench_case(case: BenchCase, episodes: int = 3, reference_steps: int = 60, se
     solve_ms: list[float] = []
     for e in range(episodes):
         captured.clear()
-        ctrl = Controller(scenario.bank, settings, solve_fn=recording)
+        ctrl = Controller(scenario.bank, settings)
+        ctrl._solve = recording(ctrl._solve)
         traj = simulate(scenario, controller=ctrl, seed=seed + e)
         step_ms.extend(traj.step_ms.tolist())
         solve_ms.extend([c[2] for c in captured])

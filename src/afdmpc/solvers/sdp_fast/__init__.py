@@ -45,7 +45,10 @@ violated there start the next subproblem at once (from the checkpoint's iterate,
 stopped, on the same iterates as without the stop (a bank of four models with
 ``T_b = T_f = 20``: 42 to 29 iterations a solve, mean).  ``solve(data, memory=WorkingSetMemory())`` (one memory per
 closed loop) starts the first working set from the rows active at the previous solve of the
-same shape: fewer rows in the subproblems (the same bank: 3.9 to 2.9 ms a solve, median).
+same shape and from where the data's ``term_shift`` carries them one step on (the windows of
+the terms move by one sample a step): the first working set is then nearly the active set
+(the same bank in the closed loop: 2.3 to 1.3 rounds, 27.7 to 20.6 iterations and 2.9 to
+2.2 ms a solve, median, against the remembered rows alone).
 
 Accuracy: near the end ``Z^{-1}`` is huge and round-off makes ``A(dU)`` drift from what the
 Schur system promised; each corrector step is therefore refined once against the residual of its
