@@ -690,3 +690,18 @@ def test_carrying_the_active_rows_saves_rounds_of_constraint_generation_in_a_clo
         iterations["carried"] += a.iterations
         iterations["kept"] += b.iterations
     assert iterations["carried"] < 0.9 * iterations["kept"], iterations
+
+
+@pytest.mark.parametrize("shift", [-6, 0, 2.5, True, None])
+def test_a_shift_that_is_no_positive_integer_carries_nothing(shift):
+    from dataclasses import replace
+
+    from afdmpc.solvers.sdp_fast.generation import hinted_working_set
+
+    data = relax(example_problem(np.random.default_rng(74), 10, 10, 4))
+    memory = sdp_fast.WorkingSetMemory()
+    memory.remember(data, np.array([1, 5]), np.zeros(0, dtype=np.int64))
+    odd = replace(data, term_shift=shift)
+    assert hinted_working_set(odd, memory)[0].tolist() == [1, 5]
+    solution = sdp_fast.solve(odd, memory=memory)
+    assert relative(solution.lower_bound, sdp_fast.solve(data).lower_bound) < REL_TOL

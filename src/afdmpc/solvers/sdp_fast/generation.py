@@ -10,6 +10,8 @@ starts it from the rows active at the previous relaxation, carried one window on
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 from numba import njit
 
@@ -191,8 +193,9 @@ class WorkingSetMemory:
 
 
 def _carried(index: np.ndarray, shift: int, size: int) -> np.ndarray:
-    """``index`` and, for a positive ``shift``, the rows ``index + shift`` below ``size`` (sorted)."""
-    if not shift or not index.size:
+    """``index`` and, for a positive integer ``shift``, the rows ``index + shift`` below ``size``
+    (sorted); any other ``shift`` carries nothing (it is a hint)."""
+    if isinstance(shift, bool) or not isinstance(shift, numbers.Integral) or shift <= 0 or not index.size:
         return index
     moved = index + shift
     return _union(index, moved[moved < size], size)
