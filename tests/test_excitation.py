@@ -92,6 +92,12 @@ def test_pair_weights_divide_the_terms_and_drop_the_implausible_pairs():
     assert np.allclose(weighted.terms.M[1], plain.terms.M[1] / 0.5)
     assert np.allclose(weighted.terms.M[2], plain.terms.M[3] / 0.25)
     assert res.diagnosis is not None
+    # one window is now 5 rows: the shift of the working set's hint counts the pairs kept
+    assert plain.terms.shift == 6 and weighted.terms.shift == 5
+    u = np.random.default_rng(5).uniform(-1, 1, s.horizon + 1)  # u(20) .. u(20 + T_f)
+    later = discrimination_problem(s.kind, step, disc, 21, np.append(past[1:], u[0]), 2.0, 2.0, weights)
+    np.testing.assert_allclose(weighted.terms.values(u[:-1])[:K - K // 6 - 5], later.terms.values(u[1:])[5:],
+                               rtol=1e-9, atol=1e-9)
 
 
 def test_default_rho_j_is_the_paper_s_for_two_modes_and_excites_the_closest_pair_for_more():
