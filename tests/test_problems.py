@@ -156,6 +156,9 @@ def test_discrimination_problem_of_each_kind(kind):
         assert len(problem.terms) == 0 and len(problem.separation) > 0
         assert problem.objective(u) == pytest.approx(J, rel=1e-12)
     np.testing.assert_array_equal(problem.Q_c, step.Q_c)
+    # the hint of constraint generation: one pair a window, but (11)'s single window carries none
+    shifts = {"discriminating": (1, 0), "soft-all": (1, 0), "hard-next": (0, 0), "hard-all": (0, 1)}
+    assert (problem.terms.shift, problem.separation.shift) == shifts[kind]
 
 
 @pytest.mark.parametrize("bounds", [
