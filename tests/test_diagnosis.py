@@ -355,6 +355,44 @@ def test_a_young_noise_estimate_does_not_lock_out_the_true_level():
     assert worst > 0.5
 
 
+def test_a_fault_free_run_whose_first_errors_are_small_reads_no_misfit():
+    """The misfit test compares with the upper confidence bound of a young estimated level: over
+    100 fault-free runs at sigma = 0.005 none reaches a misfit of 0.5 (against the estimate
+    itself, 11 of the same 100 did, their first errors small by chance)."""
+    worst = 0.0
+    for seed in range(100):
+        rows = closed_loop(lambda k: NORMAL, 80, 0.005, seed=seed)
+        worst = max(worst, max(r.misfit for r in run_diagnoser(rows)))
+    assert worst < 0.5
+
+
+@pytest.mark.parametrize("switch", [60, 150])
+def test_the_misfit_still_sees_a_plant_outside_the_bank_with_an_estimated_level(switch):
+    """With the level estimated (and compared through its upper bound), a plant in no mode of the
+    bank still raises the misfit within a few samples of the switch."""
+    outside = afdmpc.pitch_actuator(0.2, 25.0, TS, name="outside")
+    square = lambda k: 1.0 if (k // 15) % 2 == 0 else 0.5  # noqa: E731 - a reference that excites
+    rows = closed_loop(lambda k: NORMAL if k < switch else outside, switch + 30, 0.005, seed=3, reference=square)
+    results = run_diagnoser(rows)
+    assert max(r.misfit for r in results[20:switch]) < 0.05
+    assert max(r.misfit for r in results[switch:switch + 5]) > 0.5
+
+
+def test_misfit_level_factors_bound_the_level_at_their_confidence():
+    from afdmpc.diagnosis import MISFIT_LEVEL_CONFIDENCE, misfit_level_factors
+
+    c = misfit_level_factors(2000)
+    assert np.all(c[:2] == 1.0) and 1.0 < c[-1] < 1.1
+    assert np.all(np.diff(c[2::2]) < 0.0) and np.all(np.diff(c[3::2]) < 0.0)  # even and odd n apart
+    rng = np.random.default_rng(11)
+    for n in (5, 14, 15, 51, 200):
+        sigma_hat = np.median(np.abs(rng.standard_normal((40_000, n))), axis=1) / 0.6744897501960817
+        missed = float(np.mean(c[n] * sigma_hat < 1.0))  # the true level (1) above the bound
+        assert missed <= 1.0 - MISFIT_LEVEL_CONFIDENCE + 0.003
+        if n % 2:  # exact for an odd n (a conservative order statistic for an even one)
+            assert missed > 1.0 - MISFIT_LEVEL_CONFIDENCE - 0.003
+
+
 def test_outlier_thresholds_are_student_quantiles_of_the_normal_tail():
     import scipy.stats
 

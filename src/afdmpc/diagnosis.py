@@ -170,6 +170,8 @@ __all__ = [
     "cusum_threshold",
     "misfit_variance",
     "outlier_thresholds",
+    "misfit_level_factors",
+    "MISFIT_LEVEL_CONFIDENCE",
     "diagnose",
 ]
 
@@ -202,6 +204,38 @@ def outlier_thresholds(n_max: int) -> NDArray[np.float64]:
         out[2:] = -scipy.special.stdtrit(dof, tail)
     out.setflags(write=False)  # shared between diagnosers (cached)
     return out
+#: Confidence of the upper bound on an estimated noise level that the misfit test compares with
+#: (:func:`misfit_level_factors`).
+MISFIT_LEVEL_CONFIDENCE = 0.99
+
+
+@functools.lru_cache(maxsize=8)
+def misfit_level_factors(n_max: int) -> NDArray[np.float64]:
+    r"""``out[n]``: the factor ``c(n) >= 1`` for which ``sigma <= c(n) sigma_hat`` with confidence
+    :data:`MISFIT_LEVEL_CONFIDENCE` when ``sigma_hat = median|z| / 0.6745`` rests on ``n`` errors
+    ``z ~ N(0, sigma^2)``, for ``n = 0 .. n_max`` (1 below two errors).
+
+    With ``k = ceil(n / 2)``, ``F(median / sigma)`` is the ``k``-th order statistic of ``n``
+    uniforms, ``Beta(k, n - k + 1)`` (``F`` the half-normal distribution; for an even ``n`` the
+    median is at least the ``k``-th, so the bound is conservative), hence
+    ``c(n) = 0.6745 / F^{-1}(B_{1 - confidence}(k, n - k + 1))``: 2.7 for 14 errors, 1.6 for 50,
+    1.2 for 200, 1.07 for 2,000.  The misfit test reads the declared mode's errors against the
+    level times ``c(n)``: a level estimated from few errors is low by chance often enough (the
+    median of 14 is below 0.46 of the level in about 1.4 % of runs) that the test would otherwise
+    read the true noise as a misfit for tens of samples, and the excitation schedule would pay
+    for it (:mod:`afdmpc.excitation`)."""
+    import scipy.special
+
+    out = np.ones(n_max + 1)
+    if n_max >= 2:
+        n = np.arange(2, n_max + 1, dtype=float)
+        k = np.ceil(0.5 * n)
+        u = scipy.special.betaincinv(k, n - k + 1.0, 1.0 - MISFIT_LEVEL_CONFIDENCE)
+        out[2:] = np.maximum(1.0, _MEDIAN_ABS_NORMAL / scipy.special.ndtri(0.5 * (1.0 + u)))
+    out.setflags(write=False)  # shared between diagnosers (cached)
+    return out
+
+
 #: Measurements beyond this magnitude are glitches, treated as missing (as the controller does).
 _Y_LIMIT = 1e100
 #: The misfit odds are kept below this (a posterior of 1 - 1e-12): finite whatever the data.
@@ -586,6 +620,7 @@ class Diagnoser:
         self.bank = bank
         self.settings = settings
         self._outlier_z = outlier_thresholds(settings.noise_window)
+        self._misfit_level2 = misfit_level_factors(settings.noise_window) ** 2
         self.window = window
         N = bank.N
         self._N = N
@@ -817,6 +852,7 @@ class Diagnoser:
         if dof is None:
             llr = self._misfit_gain * energy - self._misfit_offset
         else:
+            energy = energy / float(self._misfit_level2[self._sigma_n])  # against the level's upper bound
             half = 0.5 * (dof + self._n_out)
             llr = half * (math.log1p(energy / dof) - math.log1p(energy / (self._misfit_v * dof))) - self._misfit_offset
         odds = self._misfit_odds * math.exp(llr if llr < self._misfit_cap else self._misfit_cap)
