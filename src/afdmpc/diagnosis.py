@@ -100,7 +100,11 @@ the excitation schedule (:mod:`afdmpc.excitation`) reads it.  While the noise le
 the ratio is that of the Student-t predictive densities with scales 1 and ``v`` (``nu`` degrees of
 freedom, as the probabilities'), :math:`\tfrac{\nu + p}{2} \bigl(\log(1 + \|z_d\|^2/\nu) - \log(1 +
 \|z_d\|^2 / (v \nu))\bigr) - \tfrac p2 \log v`: the heavier tails of a young estimate do not read
-as a misfit.
+as a misfit; and the level ``z_d`` is measured against is the estimate's upper 99 % confidence
+bound, ``c(n)`` times the estimate (:func:`misfit_level_factors`; 2.7 at 14 errors, 1.6 at 50,
+1.07 at 2,000): a level that starts low by chance (the median of 14 errors is below 0.46 of the
+true level in about 1.4 % of runs) would otherwise read the true noise as a variance increase
+for as long as the estimate takes to catch up.
 
 **Noise level.** Given, or estimated online as :math:`\hat\sigma = \mathrm{median}|z| / 0.6745`
 over the last ``noise_window`` standardised errors :math:`z = e_s(t) / \sqrt{q_s}` of the
