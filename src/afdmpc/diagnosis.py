@@ -208,6 +208,8 @@ def outlier_thresholds(n_max: int) -> NDArray[np.float64]:
         out[2:] = -scipy.special.stdtrit(dof, tail)
     out.setflags(write=False)  # shared between diagnosers (cached)
     return out
+
+
 #: Confidence of the upper bound on an estimated noise level that the misfit test compares with
 #: (:func:`misfit_level_factors`).
 MISFIT_LEVEL_CONFIDENCE = 0.99
@@ -697,7 +699,9 @@ class Diagnoser:
         # noise estimate: ring buffer of |z| of the selected mode
         self._absz = np.empty((s.noise_window, self._n_out) if self._block else s.noise_window)
         self._n_absz = 0
-        self._sigma_n = 0  # the number of errors behind _sigma_hat
+        # what the estimate's number of errors sets: the outlier gate and the misfit test's level
+        self._outlier_limit = float(self._outlier_z[0])
+        self._level2_factor = float(self._misfit_level2[0])
         self._next_absz = 0
         self._fresh = 0
         self._sigma_hat: Any = np.full(self._n_out, math.nan) if self._block else math.nan
@@ -856,7 +860,7 @@ class Diagnoser:
         if dof is None:
             llr = self._misfit_gain * energy - self._misfit_offset
         else:
-            energy = energy / float(self._misfit_level2[self._sigma_n])  # against the level's upper bound
+            energy = energy / self._level2_factor  # against the level's upper bound
             half = 0.5 * (dof + self._n_out)
             llr = half * (math.log1p(energy / dof) - math.log1p(energy / (self._misfit_v * dof))) - self._misfit_offset
         odds = self._misfit_odds * math.exp(llr if llr < self._misfit_cap else self._misfit_cap)
@@ -901,7 +905,7 @@ class Diagnoser:
         # The threshold is the Student-t quantile of the estimate's degrees of freedom
         # (outlier_thresholds): a young estimate is not trusted to call the true level an outlier.
         sigma = self._sigma_hat
-        limit = self._outlier_z[self._sigma_n]
+        limit = self._outlier_limit
         if block:
             outlier = bool(np.isfinite(sigma).all() and (absz > limit * sigma).any())
         else:
@@ -925,7 +929,8 @@ class Diagnoser:
             recent = self._absz[: self._n_absz]
             median = np.median(recent, axis=0) if block else _median(recent)
             self._sigma_hat = median / _MEDIAN_ABS_NORMAL
-            self._sigma_n = self._n_absz
+            self._outlier_limit = float(self._outlier_z[self._n_absz])
+            self._level2_factor = float(self._misfit_level2[self._n_absz])
             self._fresh = 0
 
     def _floor(self) -> float:
