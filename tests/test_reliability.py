@@ -657,6 +657,50 @@ def test_the_whole_step_deadline_reaches_the_solver(bank):
     assert len(seen) == 1 and before < seen[0] <= time.perf_counter() + 0.5
 
 
+def test_the_solve_deadline_keeps_a_learned_reserve_for_the_rest_of_the_step(bank):
+    from afdmpc.controller import TAIL_RESERVE_MAX_SHARE, TAIL_RESERVE_SHARE
+
+    seen, late = [], [0.003]
+
+    def solver(problem, *, settings, rng, deadline):
+        seen.append(deadline)
+        while time.perf_counter() < deadline + late[0]:  # runs past its deadline by `late`
+            time.sleep(1e-4)
+        return DiscriminationResult(None, math.nan, None, SolveStatus.TIME_LIMIT, "sdr")
+
+    budget = 0.1
+    s = ControllerSettings(kind="discriminating", n_draws=5, time_budget_ms=1e3 * budget)
+    ctrl = Controller(bank, s, solve_fn=solver)
+    starts = []
+    for k in range(3):
+        starts.append(time.perf_counter())
+        res = ctrl.step(None if k == 0 else 0.0, 1.0)
+        assert res.status is SolveStatus.TIME_LIMIT and res.fallback is Fallback.PLAIN_QP
+    # the first solve keeps the initial share; the later ones keep at least what the step needed
+    slack = 5e-4  # the step reads its clock a little after the test does
+    assert seen[0] <= starts[0] + budget * (1 - TAIL_RESERVE_SHARE) + slack
+    for k in (1, 2):
+        assert seen[k] <= starts[k] + budget - late[0] + slack
+    late[0] = 3 * budget  # a solve far too late: the reserve is capped
+    ctrl.step(0.0, 1.0)
+    late[0] = 0.0
+    starts.append(time.perf_counter())
+    ctrl.step(0.0, 1.0)
+    assert seen[-1] >= starts[-1] + budget * (1 - TAIL_RESERVE_MAX_SHARE) - 1e-9
+
+
+def test_a_budget_free_controller_keeps_no_reserve(bank):
+    seen = []
+
+    def solver(problem, *, settings, rng, deadline):
+        seen.append(deadline)
+        return DiscriminationResult(None, math.nan, None, SolveStatus.TIME_LIMIT, "sdr")
+
+    ctrl = Controller(bank, ControllerSettings(kind="discriminating", n_draws=5), solve_fn=solver)
+    ctrl.step(None, 1.0)
+    assert seen == [None] and ctrl._reserve_s == 0.0
+
+
 def test_global_is_refused_without_scip_and_constructs_quickly(bank, monkeypatch):
     import afdmpc.solvers.global_ as global_module
 

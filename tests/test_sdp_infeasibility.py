@@ -141,6 +141,20 @@ def test_the_deadline_stops_the_iteration(solver):
         assert sol.lower_bound <= full.primal_objective + 1e-7 * (1 + abs(full.primal_objective))
 
 
+def test_the_kernel_starts_no_iteration_past_its_deadline():
+    from afdmpc.solvers.sdp_fast import _run_kernel, layout
+    from afdmpc.solvers.sdp_fast.layout import _trace_scale
+
+    data = slow_instance()
+    lay = layout(data)
+    F, F_rhs, F_s = lay.full_rows(None, None)
+    free = _run_kernel(data, lay, F, F_rhs, F_s, 1e-9, 1e-8, 60, _trace_scale(data))
+    status, iterations, best, *_ = _run_kernel(data, lay, F, F_rhs, F_s, 1e-9, 1e-8, 60, _trace_scale(data),
+                                                time.perf_counter() - 1.0)
+    assert free[0] == 0 and free[2] > 0
+    assert status == 7 and best == 0  # TIME_LIMIT before the first iteration: no iterate evaluated
+
+
 def test_a_generous_deadline_changes_nothing():
     data = slow_instance()
     free = solve_sdp(data, "fast")

@@ -2,7 +2,10 @@
 
 One call of :meth:`Controller.step` at sample ``t``, read top to bottom:
 
-1. the deadline: the step's start plus ``time_budget_ms`` (none without a budget);
+1. the deadline: the step's start plus ``time_budget_ms`` (none without a budget); the
+   nonconvex solve gets an earlier one, by the time the step has been seen to need after a solve
+   stopped by its deadline (:data:`TAIL_RESERVE_SHARE`, :data:`TAIL_RESERVE_DECAY`), so that the
+   step itself ends by its deadline;
 2. record the output measured since the last step, ``y(t-1)`` (anything that is no real number
    of sensible size is a missing sample), and update the diagnosis with it
    (:class:`~afdmpc.diagnosis.Diagnoser`: the fit of the previous step against the sample it did
@@ -90,6 +93,16 @@ _PASS_THROUGH = (KeyboardInterrupt, SystemExit, GeneratorExit)
 #: since the fit (2) of a window holding it overflows (its square exceeds the float range near
 #: 1.3e154) and would leave the identification without a model for T_b steps.
 Y_LIMIT = 1e100
+#: Under a budget, the nonconvex solve's deadline is the step's minus a reserve for what the step
+#: does after the solve stops (the relaxation's certificate, the checks, the fallback chain): at
+#: first this share of the budget, then the envelope of the times seen (the largest since, each
+#: older one shrunk by :data:`TAIL_RESERVE_DECAY` per step), at most :data:`TAIL_RESERVE_MAX_SHARE`
+#: of the budget.
+TAIL_RESERVE_SHARE = 0.1
+#: Per budgeted step, the reserve shrinks by this factor towards the times seen since.
+TAIL_RESERVE_DECAY = 0.998
+#: The reserve never takes more than this share of the budget from the solve.
+TAIL_RESERVE_MAX_SHARE = 0.5
 
 
 class Fallback(enum.StrEnum):
@@ -279,6 +292,7 @@ class Controller:
         self._x_hat_prior = self._prior(x_hat_prior)
         self._solver_settings = settings.solver
         self._budget_s = None if settings.time_budget_ms is None else 1e-3 * settings.time_budget_ms
+        self._reserve_s = 0.0 if self._budget_s is None else TAIL_RESERVE_SHARE * self._budget_s
         # the default solver verifies its own answers (verified_result); an injected one is
         # checked here, at its boundary, with the same function
         # the built-in solver remembers the rows its constraint generation needed at the last
@@ -388,7 +402,8 @@ class Controller:
         """
         s = self.settings
         t_start = time.perf_counter()
-        deadline = None if self._budget_s is None else t_start + self._budget_s
+        # the solve's deadline: the step's, less the reserve for what follows the solve
+        deadline = None if self._budget_s is None else t_start + self._budget_s - self._reserve_s
         r_vec = self._reference(r_f)  # first: a bad one raises before the history changes
         missing, notes = self._record(y)
         diagnosis = self._diagnose(notes)
@@ -417,8 +432,16 @@ class Controller:
         notes[:0] = [c.note for c in chain[: chain.index(chosen) + 1] if c.note]
         self._record_premium(rho_j, chosen, chain, polytope if result is not None else None)
         u, plan = self._shape_input(chosen.plan)
-        return self._finish_step(u, plan, ident, chain[0], chosen, result, missing, notes,
+        step = self._finish_step(u, plan, ident, chain[0], chosen, result, missing, notes,
                                  (t_start, t_ident, t_qp, t_solve), diagnosis, rho_j)
+        if deadline is not None and self._budget_s is not None:
+            self._learn_reserve(time.perf_counter() - deadline, self._budget_s)
+        return step
+
+    def _learn_reserve(self, tail: float, budget: float) -> None:
+        """Update the reserve by the time this step took past its solve's deadline (``tail``, s)."""
+        reserve = max(TAIL_RESERVE_DECAY * self._reserve_s, tail)
+        self._reserve_s = min(reserve, TAIL_RESERVE_MAX_SHARE * budget)
 
     # -- the parts of a step, in their order -------------------------------------------------
     def _reference(self, r_f: object) -> np.ndarray:

@@ -66,8 +66,9 @@ Householder tridiagonalisation and Sturm bisection, both backward stable like LA
 ``eigvalsh``, and several times cheaper at this size.
 
 Deadline: ``solve(data, deadline=t)`` (a ``time.perf_counter()`` value) stops the iteration
-when ``t`` passes (checked before every iteration by a compiled clock, see :mod:`.clock`, and
-between rounds of constraint generation) and returns ``TIME_LIMIT`` with the best iterate and
+before ``t``: an iteration is started only if it would end by ``t``, judged by the time the
+one before took (read from a compiled clock, see :mod:`.clock`; the driver also
+checks ``t`` between rounds of constraint generation) and returns ``TIME_LIMIT`` with the best iterate and
 its certified bound, if the certificate holds there.
 
 The package: :mod:`.linalg` (Cholesky, Householder + Sturm, step brackets), :mod:`.operators`

@@ -433,6 +433,11 @@ def _newton_step(P, X, W, mu, rs, rel_gap, norm_rd, fx2):
 def _iterate(P, X, W, info, it0, gap_tol, feas_tol, max_iter, trace_scale, deadline, check_tol):
     """Iterations ``it0, it0 + 1, ...`` from the iterate ``X``; returns ``(status, last iteration)``.
 
+    With a finite ``deadline`` (a ``time.perf_counter()`` value) an iteration is started only if
+    it would end before the deadline, judged by the wall time of the one before (the first one of
+    a call: if the deadline has not passed): the kernel returns ``TIME_LIMIT`` before the
+    deadline, not one iteration after it.
+
     ``check_tol > 0``: stop with ``CHECKPOINT`` (before the stop test would continue) at the first
     iterate whose relative gap is at most ``check_tol`` and whose residuals are at most
     ``max(feas_tol, check_tol)``; the iterate is left as it was, so that resuming from it at the
@@ -441,10 +446,19 @@ def _iterate(P, X, W, info, it0, gap_tol, feas_tol, max_iter, trace_scale, deadl
     status = MAX_ITER
     it = it0
     check_feas = max(feas_tol, check_tol)
+    last = 0.0  # the wall time of the last iteration of this call (0 before the second)
+    started = now() if timed else 0.0
     for it in range(it0, max_iter + 1):
-        if timed and it > 1 and now() >= deadline:
-            status = TIME_LIMIT
-            break
+        if timed:
+            t_now = now()
+            if it > it0:
+                last = t_now - started
+            started = t_now
+            # an iteration that would end past the deadline is not started (nor the first one
+            # of a call once the deadline has passed)
+            if t_now + last >= deadline:
+                status = TIME_LIMIT
+                break
         if not _factor_iterate(X, W):
             status = FAILED
             break
@@ -482,9 +496,10 @@ def ipm(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slac
         gap_tol, feas_tol, max_iter, trace_scale, deadline):
     """Infeasible-start HKM predictor-corrector; returns the best iterate seen (package docstring).
 
-    ``deadline`` is a ``time.perf_counter()`` value (``inf`` for none), checked before every
-    iteration after the first.  Returns ``(status, iterations, best iteration, U, y, s, info)``
-    with ``info = (pobj, dobj, relative gap, primal and dual residuals, mu)`` of the best iterate.
+    ``deadline`` is a ``time.perf_counter()`` value (``inf`` for none): an iteration starts
+    only if it would end before it (by the time the one before took).  Returns ``(status,
+    iterations, best iteration, U, y, s, info)`` with ``info = (pobj, dobj, relative gap, primal
+    and dual residuals, mu)`` of the best iterate.
     """
     P = _rows(C, F, F_rhs, F_s, V, term_ptr, term_a, term_b, term_c, low_rhs, low_slack, use_s)
     m, nf, nv, ny = C.shape[0], F.shape[0], V.shape[0], P.b.shape[0]
