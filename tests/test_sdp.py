@@ -671,14 +671,9 @@ def test_carrying_the_active_rows_saves_rounds_of_constraint_generation_in_a_clo
     scenario = bank_scenario(4, 10, 10, steps=40, noise=0.005)
     controller = Controller(scenario.bank, scenario.controller)
     problems = []
-    solve = controller._solve
-
-    def recording(problem, **options):
-        problems.append(problem)
-        return solve(problem, **options)
-
-    controller._solve = recording
-    simulate(scenario, controller=controller, seed=1)
+    simulate(scenario, controller=controller, seed=1,
+             on_step=lambda k, step: problems.append(step.problem) if step.problem is not None else None)
+    assert len(problems) == 40
     carried, kept = sdp_fast.WorkingSetMemory(), sdp_fast.WorkingSetMemory()
     iterations = {"carried": 0, "kept": 0}
     for problem in problems[12:]:  # every window filled: the same shape from step to step

@@ -257,3 +257,21 @@ def test_trajectory_to_dataframe_without_pandas_names_the_extra(monkeypatch):
     with pytest.raises(MissingExtraError, match=r'pip install "afdmpc\[campaign\]"') as info:
         traj.to_dataframe()
     assert info.value.extra == "campaign"
+
+
+def test_on_step_sees_each_step_with_its_problem_and_solver_result():
+    from afdmpc.scenario import load_scenario
+
+    scenario = load_scenario("pitch-fault").with_(steps=6)
+    seen = []
+    traj = simulate(scenario, scenario.controller.replace(kind="discriminating", n_draws=5), steps=6,
+                    on_step=lambda k, step: seen.append((k, step)))
+    assert [k for k, _ in seen] == list(range(6))
+    for k, step in seen:
+        assert step.u == traj.u[k] and step.problem is not None and step.discrimination is not None
+        if step.fallback.value == "none" and step.discrimination.lower_bound is not None:
+            assert step.lower_bound == step.discrimination.lower_bound
+        assert step.problem.n == scenario.controller.horizon
+    plain = simulate(scenario, scenario.controller.replace(kind="plain"), steps=2,
+                     on_step=lambda k, step: seen.append((k, step)))
+    assert len(plain.u) == 2 and all(s.problem is None and s.discrimination is None for _, s in seen[-2:])

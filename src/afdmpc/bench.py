@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from .controller import Controller
+from .controller import Controller, StepResult
 from .models import ModelBank, pitch_actuator
 from .scenario import PlantPhase, Reference, Scenario
 from .settings import ControllerKind, ControllerSettings
@@ -130,16 +130,12 @@ def bench_case(case: BenchCase, episodes: int = 3, reference_steps: int = 60, se
     settings = scenario.controller.replace(n_draws=case.n_draws)
     captured: list[tuple] = []
 
-    def recording(solve: Callable[..., Any]) -> Callable[..., Any]:
-        """The controller's own solver (its warm-up and its memory of active rows kept), timed."""
-
-        def solve_and_record(problem, **kw):
-            t0 = time.perf_counter()
-            res = solve(problem, **kw)
-            captured.append((problem, res, 1e3 * (time.perf_counter() - t0)))
-            return res
-
-        return solve_and_record
+    def record(k: int, step: StepResult) -> None:
+        """The step's problem and the solver's own result for it, with its wall time (ms)."""
+        res = step.discrimination
+        total = None if res is None else res.timings.get("total")
+        if step.problem is not None and res is not None and total is not None:
+            captured.append((step.problem, res, float(total), k))
 
     # compile and warm the caches outside the timed runs
     simulate(scenario, settings, steps=15, seed=seed + 1000)
@@ -148,20 +144,19 @@ def bench_case(case: BenchCase, episodes: int = 3, reference_steps: int = 60, se
     for e in range(episodes):
         captured.clear()
         ctrl = Controller(scenario.bank, settings)
-        ctrl._solve = recording(ctrl._solve)
-        traj = simulate(scenario, controller=ctrl, seed=seed + e)
+        traj = simulate(scenario, controller=ctrl, seed=seed + e, on_step=record)
         step_ms.extend(traj.step_ms.tolist())
         solve_ms.extend([c[2] for c in captured])
         last_episode = list(captured)
     fast_solve = np.array([c[2] for c in last_episode])
-    fast_step_last = np.array(traj.step_ms)[-len(last_episode):] if len(last_episode) else np.array([])
+    fast_step_last = np.array([traj.step_ms[c[3]] for c in last_episode])
     # the reference path on evenly spaced steps of the last episode
     n_ref = min(reference_steps, len(last_episode))
     idx: Any = np.unique(np.linspace(0, len(last_episode) - 1, n_ref).astype(int)) if n_ref > 0 else []
     rng = np.random.default_rng(seed)
     ref_step, sdp_rel, not_worse = [], [], []
     for i in idx:
-        problem, res, _ = last_episode[i]
+        problem, res, _, _ = last_episode[i]
         t0 = time.perf_counter()
         U, value = cvxpy_relaxation(problem)
         ref = randomize_reference(problem, U, case.n_draws, rng)

@@ -139,7 +139,10 @@ class StepResult:
     (its ``probabilities`` and ``declared`` mode; None when the bank admits no diagnosis);
     ``rho_j`` the weight of (13) the step used (NaN for the controllers without (13)).
     ``u`` is a float for a single-input bank, an ndarray ``(m,)`` otherwise; ``plan`` has
-    ``m T_f`` entries (by time, then input).
+    ``m T_f`` entries (by time, then input).  ``problem`` is the step's nonconvex problem (11),
+    (12) or (13) and ``discrimination`` the solver's own result for it (its point, bound,
+    timings and information, before the fallback chain); both None when the step solved none
+    (the plain and dithered controllers, ``rho_j = "auto"`` at weight zero).
     """
 
     u: Any
@@ -157,6 +160,8 @@ class StepResult:
     message: str = ""
     diagnosis: Diagnosis | None = None
     rho_j: float = float("nan")
+    problem: DiscriminationProblem | None = None
+    discrimination: DiscriminationResult | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -759,6 +764,7 @@ class Controller:
             rank=None if result is None else result.rank, n_draws=0 if result is None else result.n_draws,
             missing=missing or ident.missing > 0, timings=timings, message="; ".join(n for n in notes if n),
             diagnosis=diagnosis, rho_j=rho_j if s.kind.is_nonconvex else math.nan,
+            problem=self._problem if result is not None else None, discrimination=result,
         )
 
     def _clip_vector(self, u: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ from typing import ParamSpec, TypeVar
 
 import numpy as np
 
-from .controller import Controller
+from .controller import Controller, StepResult
 from .errors import ScenarioError
 from .models import carry_state
 from .scenario import MAX_MAGNITUDE, MAX_SEED, MAX_STEPS, Scenario
@@ -139,6 +139,7 @@ def simulate(
     missing: Sequence[int] = (),
     progress: Callable[[int, int], None] | None = None,
     controller: Controller | None = None,
+    on_step: Callable[[int, StepResult], None] | None = None,
 ) -> Trajectory:
     """Run ``scenario`` in closed loop and record every sample.
 
@@ -156,6 +157,10 @@ def simulate(
         Called as ``progress(k, steps)`` after each sample.
     controller
         A ready controller (its settings then take precedence).
+    on_step
+        Called as ``on_step(k, result)`` with the :class:`~afdmpc.controller.StepResult` of each
+        sample, before the plant moves (what the trajectory does not keep: the step's problem
+        and the nonconvex solve's own result, its timings and its solver information).
     """
     settings = scenario.controller if settings is None else settings
     ctrl = Controller(scenario.bank, settings) if controller is None else controller
@@ -234,6 +239,8 @@ def simulate(
         if not siso and r_f.ndim == 1:  # one reference for every output
             r_f = np.repeat(r_f[:, None], p_out, axis=1)
         res = ctrl.step(y_prev, r_f)
+        if on_step is not None:
+            on_step(k, res)
         if siso:
             y_true, x = model.step(x, res.u, float(dist[k]))
             y_meas: float | np.ndarray = float("nan") if lost[k] else float(y_true + noise[k])
