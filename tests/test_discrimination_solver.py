@@ -221,6 +221,37 @@ def test_fallback_backend_replaces_a_loose_inexact_solve(monkeypatch):
     assert res.lower_bound == pytest.approx(solve_sdp(ds.relax(problem), "clarabel").lower_bound)
 
 
+def test_under_a_deadline_the_fallback_starts_only_with_the_time_it_took_before(monkeypatch):
+    calls = []
+
+    def fast_fails(data, solver="fast", **options):
+        calls.append(solver)
+        if solver == "fast":
+            return failed_solution(SDPStatus.FAILED, solver, "forced")
+        return solve_sdp(data, solver, **options)
+
+    monkeypatch.setattr(ds, "solve_sdp", fast_fails)
+    monkeypatch.setattr(ds, "_FALLBACK_COST", {})
+    problem = random_problem(np.random.default_rng(3))
+    key = ("clarabel", problem.n + 1)
+    ds._FALLBACK_COST[key] = 30.0  # the last fallback of this shape took 30 s
+    res = solve_discrimination(problem, deadline=time.perf_counter() + 5.0)
+    assert calls == ["fast"] and res.u is None and res.status is SolveStatus.FAILED
+    assert "30000.00 ms" in res.info["sdp_fallback_skipped"]
+    assert ds._FALLBACK_COST[key] == pytest.approx(0.9 * 30.0)  # shrunk: tried again once it fits
+    ds._FALLBACK_COST[key] = 1e-6
+    calls.clear()
+    res = solve_discrimination(problem, deadline=time.perf_counter() + 5.0)
+    assert calls == ["fast", "clarabel"] and res.u is not None and "sdp_fallback_skipped" not in res.info
+    assert 0.0 < ds._FALLBACK_COST[key] < 5.0  # what it took now
+    ds._FALLBACK_COST[key] = 30.0
+    calls.clear()
+    assert solve_discrimination(problem).u is not None and calls == ["fast", "clarabel"]  # no deadline
+    monkeypatch.undo()
+    ds.time_fallback(problem, ds.SolverSettings())
+    assert 0.0 < ds._FALLBACK_COST[key] < 5.0
+
+
 def test_numerical_trouble_never_raises(monkeypatch):
     def broken(*args, **kwargs):
         raise FloatingPointError("forced")

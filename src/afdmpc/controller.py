@@ -71,7 +71,7 @@ from .settings import (
     VDForm,
     check_draws,
 )
-from .solvers.discrimination_solver import WorkingSetMemory, solve_discrimination, warm_up
+from .solvers.discrimination_solver import WorkingSetMemory, solve_discrimination, time_fallback, warm_up
 from .solvers.problem import (
     DiscriminationProblem,
     DiscriminationResult,
@@ -361,6 +361,8 @@ class Controller:
         try:
             for k in range(2):
                 self.step(None if k == 0 else (0.0 if self.n_outputs == 1 else np.zeros(self.n_outputs)), 0.0)
+            if self._problem is not None:  # how long a fallback solve of the relaxation takes here
+                time_fallback(self._problem, self._solver_settings)
         finally:
             self._budget_s = budget
         self.reset()

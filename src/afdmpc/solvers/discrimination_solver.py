@@ -81,10 +81,54 @@ _REFINE_GAP = 1e-8
 _CENTRE_GAP = 1e-9
 
 
+#: The wall time (s) the fallback backend of the relaxation last took, per backend and order of
+#: the relaxation's matrix (each older time shrunk by :data:`_FALLBACK_COST_DECAY` per fallback
+#: solve or skip): under a deadline the fallback is started only when that much time is left,
+#: since a backend cannot be stopped inside its setup (Clarabel's takes milliseconds) and its
+#: answer would come too late to be used.
+_FALLBACK_COST: dict[tuple[str, int], float] = {}
+_FALLBACK_COST_DECAY = 0.9
+_FALLBACK_COST_SIZE = 64
+
+
 def _relative_gap(objective: float, bound: float | None) -> float:
     if bound is None or not math.isfinite(objective):
         return math.inf
     return (objective - bound) / max(1.0, abs(objective))
+
+
+def _note_fallback_cost(key: tuple[str, int], seconds: float) -> None:
+    """Remember the wall time of a fallback solve (see :data:`_FALLBACK_COST`)."""
+    if key not in _FALLBACK_COST and len(_FALLBACK_COST) >= _FALLBACK_COST_SIZE:
+        _FALLBACK_COST.pop(next(iter(_FALLBACK_COST)))
+    _FALLBACK_COST[key] = max(seconds, _FALLBACK_COST_DECAY * _FALLBACK_COST.get(key, 0.0))
+
+
+def _fallback_of(s: SolverSettings) -> SDPSolver | None:
+    """The backend tried when the relaxation's first one fails: another one than the first."""
+    fallback = s.sdp_fallback
+    if fallback is s.sdp_solver:
+        fallback = SDPSolver.FAST if s.sdp_solver is SDPSolver.CLARABEL else SDPSolver.CLARABEL
+    return fallback
+
+
+def time_fallback(problem: DiscriminationProblem, settings: SolverSettings) -> None:
+    """Solve the relaxation of ``problem`` once by the fallback backend of ``settings`` and remember
+    how long it took (:data:`_FALLBACK_COST`): a controller does this at its warm-up, so that its
+    first fallback under a deadline is not started without the time it needs."""
+    fallback = _fallback_of(settings)
+    if fallback is None:
+        return
+    data = relax(problem, tighten=settings.tighten)
+    for _ in range(2):  # the second solve's time: the first may pay for the backend's first call
+        t0 = time.perf_counter()
+        try:
+            solve_sdp(data, fallback.value)
+        except SolverUnavailableError:
+            return
+        seconds = time.perf_counter() - t0
+    _FALLBACK_COST.pop((fallback.value, data.size), None)
+    _note_fallback_cost((fallback.value, data.size), seconds)
 
 
 def _needs_fallback(sol: SDPSolution) -> bool:
@@ -330,19 +374,27 @@ class _Solve:
             options["memory"] = self.memory
         sol = solve_sdp(data, s.sdp_solver.value, deadline=self.deadline, **options)
         used = s.sdp_solver.value
-        fallback = s.sdp_fallback
-        if fallback is s.sdp_solver:
-            # the fallback must be another backend: Clarabel's is the fast solver, and vice versa
-            fallback = SDPSolver.FAST if s.sdp_solver is SDPSolver.CLARABEL else SDPSolver.CLARABEL
+        fallback = _fallback_of(s)  # another backend: Clarabel's is the fast solver, and vice versa
         if fallback is not None and _needs_fallback(sol) and not self._past():
             self.info.update(sdp_first_status=sol.status.value, sdp_first_message=sol.message)
-            try:
-                second = solve_sdp(data, fallback.value, deadline=self.deadline)
-            except SolverUnavailableError as exc:
-                self.info["sdp_fallback_error"] = str(exc)
+            key = (fallback.value, data.size)
+            expected = _FALLBACK_COST.get(key)
+            left = None if self.deadline is None else self.deadline - time.perf_counter()
+            if left is not None and expected is not None and left < expected:
+                _FALLBACK_COST[key] = _FALLBACK_COST_DECAY * expected  # tried again once it fits
+                self.info["sdp_fallback_skipped"] = (
+                    f"{1e3 * left:.2f} ms left before the deadline, the last {fallback.value} solve of "
+                    f"this shape took {1e3 * expected:.2f} ms")
             else:
-                if _better_relaxation(second, sol):
-                    sol, used = second, fallback.value
+                t0 = time.perf_counter()
+                try:
+                    second = solve_sdp(data, fallback.value, deadline=self.deadline)
+                except SolverUnavailableError as exc:
+                    self.info["sdp_fallback_error"] = str(exc)
+                else:
+                    _note_fallback_cost(key, time.perf_counter() - t0)
+                    if _better_relaxation(second, sol):
+                        sol, used = second, fallback.value
         self.info.update(sdp_status=sol.status.value, sdp_iterations=sol.iterations, sdp_solver=used)
         if sol.message:
             self.info["sdp_message"] = sol.message
@@ -484,9 +536,7 @@ class _Solve:
         if not run:
             return u, objective, lower_bound
         t0 = time.perf_counter()
-        fallback = s.sdp_fallback
-        if fallback is s.sdp_solver:
-            fallback = SDPSolver.FAST if s.sdp_solver is SDPSolver.CLARABEL else SDPSolver.CLARABEL
+        fallback = _fallback_of(s)
         # the vertex starts ran already after the refinement (when on): not again at the root
         bb_settings = BranchBoundSettings(gap=s.bb_gap, max_nodes=s.bb_max_nodes, sdp_solver=s.sdp_solver.value,
                                           sdp_fallback=None if fallback is None else fallback.value,

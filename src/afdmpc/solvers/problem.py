@@ -375,6 +375,7 @@ class SolverInfo(FieldMapping):
     sdp_first_status: str | None = None
     sdp_first_message: str | None = None
     sdp_fallback_error: str | None = None
+    sdp_fallback_skipped: str | None = None
     rank_one: bool | None = None
     centre_repaired: float | None = None
     n_feasible_draws: int | None = None
