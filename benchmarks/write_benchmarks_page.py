@@ -65,6 +65,8 @@ def _commands(quick: bool, bench_json: Path) -> list[tuple[str, list[str]]]:
           "--large", "4" if quick else "20"]),
         ("Scaling of the whole step with N, T and the number of draws",
          [py, "benchmarks/scaling.py", "--episodes", "1"] + ([] if quick else ["--large"])),
+        ("Steps under a budget: the step times and the overrun of the deadline",
+         [py, "benchmarks/deadline.py", "--steps", "150" if quick else "300"]),
     ]
 
 
