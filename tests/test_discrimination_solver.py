@@ -522,3 +522,35 @@ def test_warm_up_covers_the_branch_bound_paths():
     after = signatures()
     new = {key: sigs - before.get(key, set()) for key, sigs in after.items() if sigs - before.get(key, set())}
     assert not new, f"compiled inside the step: {new}"
+
+
+def _distinct_starts_by_definition(points, count):
+    """The starts as defined: the best point, then each next one farther than the radius from
+    every point taken (the loop the vectorised version replaces)."""
+    if not len(points):
+        return []
+    extent = float(np.max(points.max(axis=0) - points.min(axis=0))) if len(points) > 1 else 0.0
+    radius = max(ds._SPREAD * extent, ds._DISTINCT)
+    chosen = [points[0]]
+    for p in points[1:]:
+        if len(chosen) == count:
+            break
+        if all(float(np.max(np.abs(p - q))) > radius for q in chosen):
+            chosen.append(p)
+    return chosen
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_distinct_starts_are_those_of_their_definition(seed):
+    rng = np.random.default_rng(seed)
+    for _ in range(300):
+        n, d, count = int(rng.integers(0, 60)), int(rng.integers(1, 12)), int(rng.integers(1, 6))
+        points = rng.standard_normal((n, d)) * rng.choice([1e-8, 1e-3, 1.0])
+        if n and rng.random() < 0.3:  # clusters: many points at the best one
+            points[rng.integers(0, n, size=max(1, n // 2))] = points[0]
+        if n and rng.random() < 0.05:
+            points[rng.integers(0, n)] = np.nan
+        got = ds._distinct_starts(points, count)
+        want = _distinct_starts_by_definition(points, count)
+        assert len(got) == len(want)
+        assert all(np.array_equal(a, b, equal_nan=True) for a, b in zip(got, want, strict=True))

@@ -568,11 +568,21 @@ def _distinct_starts(points: np.ndarray, count: int, spread: float | None = None
     extent = float(np.max(points.max(axis=0) - points.min(axis=0))) if len(points) > 1 else 0.0
     radius = max(spread * extent, _DISTINCT)
     chosen = [points[0]]
-    for p in points[1:]:
+    if count < 2 or len(points) < 2:
+        return chosen
+    # the distance of every point to the nearest one taken (infinity norm), one pass per point taken
+    nearest = np.abs(points - points[0]).max(axis=1)
+    i = 0
+    while i + 1 < len(points):
+        far = nearest[i + 1:] > radius
+        j = int(far.argmax())
+        if not far[j]:
+            break
+        i += 1 + j
+        chosen.append(points[i])
         if len(chosen) == count:
             break
-        if all(float(np.max(np.abs(p - q))) > radius for q in chosen):
-            chosen.append(p)
+        nearest = np.fmin(nearest, np.abs(points - points[i]).max(axis=1))
     return chosen
 
 
