@@ -96,11 +96,14 @@ Y_LIMIT = 1e100
 #: Under a budget, the nonconvex solve's deadline is the step's minus a reserve for what the step
 #: does after the solve stops (the relaxation's certificate, the checks, the fallback chain): at
 #: first this share of the budget, then the envelope of the times seen (the largest since, each
-#: older one shrunk by :data:`TAIL_RESERVE_DECAY` per step), at most :data:`TAIL_RESERVE_MAX_SHARE`
-#: of the budget.
+#: older one shrunk by :data:`TAIL_RESERVE_DECAY` per step, with the margin
+#: :data:`TAIL_RESERVE_MARGIN`), at most :data:`TAIL_RESERVE_MAX_SHARE` of the budget.
 TAIL_RESERVE_SHARE = 0.1
 #: Per budgeted step, the reserve shrinks by this factor towards the times seen since.
 TAIL_RESERVE_DECAY = 0.998
+#: A time seen sets the reserve to this multiple of itself (the same tail varies by a tenth or
+#: two from step to step: without a margin the decayed reserve is overrun by that much).
+TAIL_RESERVE_MARGIN = 1.25
 #: The reserve never takes more than this share of the budget from the solve.
 TAIL_RESERVE_MAX_SHARE = 0.5
 
@@ -447,7 +450,7 @@ class Controller:
 
     def _learn_reserve(self, tail: float, budget: float) -> None:
         """Update the reserve by the time this step took past its solve's deadline (``tail``, s)."""
-        reserve = max(TAIL_RESERVE_DECAY * self._reserve_s, tail)
+        reserve = max(TAIL_RESERVE_DECAY * self._reserve_s, TAIL_RESERVE_MARGIN * tail)
         self._reserve_s = min(reserve, TAIL_RESERVE_MAX_SHARE * budget)
 
     # -- the parts of a step, in their order -------------------------------------------------
