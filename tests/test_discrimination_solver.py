@@ -251,6 +251,14 @@ def test_under_a_deadline_the_fallback_starts_only_with_the_time_it_took_before(
     ds.time_fallback(problem, ds.SolverSettings())
     assert 0.0 < ds._FALLBACK_COST[key] < 5.0
 
+    def broken(*args, **kwargs):
+        raise RuntimeError("forced")
+
+    monkeypatch.setattr(ds, "solve_sdp", broken)
+    monkeypatch.setattr(ds, "_FALLBACK_COST", {})
+    ds.time_fallback(problem, ds.SolverSettings())  # a failing backend: nothing measured, no error
+    assert ds._FALLBACK_COST == {}
+
 
 def test_numerical_trouble_never_raises(monkeypatch):
     def broken(*args, **kwargs):

@@ -119,12 +119,13 @@ def time_fallback(problem: DiscriminationProblem, settings: SolverSettings) -> N
     fallback = _fallback_of(settings)
     if fallback is None:
         return
-    data = relax(problem, tighten=settings.tighten)
+    seconds = math.inf
     for _ in range(2):  # the second solve's time: the first may pay for the backend's first call
         t0 = time.perf_counter()
         try:
+            data = relax(problem, tighten=settings.tighten)
             solve_sdp(data, fallback.value)
-        except SolverUnavailableError:
+        except Exception:  # noqa: BLE001 - a missing or failing backend: nothing to measure
             return
         seconds = time.perf_counter() - t0
     _FALLBACK_COST.pop((fallback.value, data.size), None)
