@@ -4,7 +4,7 @@ One call of :meth:`Controller.step` at sample ``t``, read top to bottom:
 
 1. the deadline: the step's start plus ``time_budget_ms`` (none without a budget); the
    nonconvex solve gets an earlier one, by the time the step has been seen to need after a solve
-   stopped by its deadline (:data:`TAIL_RESERVE_SHARE`, :data:`TAIL_RESERVE_DECAY`), so that the
+   stopped by its deadline (:data:`TAIL_RESERVE_SHARE` and the constants after it), so that the
    step itself ends by its deadline;
 2. record the output measured since the last step, ``y(t-1)`` (anything that is no real number
    of sensible size is a missing sample), and update the diagnosis with it

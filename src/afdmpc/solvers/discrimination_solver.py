@@ -53,7 +53,7 @@ from .problem import (
 )
 from .randomization import CLIP_TOL, LineData, checked_point, randomize, violation_value
 from .refine import Refiner, RefineStatus
-from .sdp import SDPSolution, SDPStatus, relax, solve_sdp
+from .sdp import SDPData, SDPSolution, SDPStatus, relax, solve_sdp
 from .sdp_fast.generation import WorkingSetMemory
 
 __all__ = ["solve_discrimination", "SolverSettings", "WorkingSetMemory", "warm_up", "METHODS", "OPTIMALITY_GAP",
@@ -120,15 +120,15 @@ def time_fallback(problem: DiscriminationProblem, settings: SolverSettings) -> N
     if fallback is None:
         return
     seconds = math.inf
-    for _ in range(2):  # the second solve's time: the first may pay for the backend's first call
-        t0 = time.perf_counter()
-        try:
-            data = relax(problem, tighten=settings.tighten)
+    try:
+        data = relax(problem, tighten=settings.tighten)
+        for _ in range(2):  # the second solve's time: the first may pay for the backend's first call
+            t0 = time.perf_counter()
             solve_sdp(data, fallback.value)
-        except Exception:  # noqa: BLE001 - a missing or failing backend: nothing to measure
-            return
-        seconds = time.perf_counter() - t0
-    _FALLBACK_COST.pop((fallback.value, data.size), None)
+            seconds = time.perf_counter() - t0
+    except Exception:  # noqa: BLE001 - a missing or failing backend: nothing to measure
+        return
+    _FALLBACK_COST.pop((fallback.value, data.size), None)  # a fresh measurement, not an envelope
     _note_fallback_cost((fallback.value, data.size), seconds)
 
 
@@ -378,28 +378,34 @@ class _Solve:
         fallback = _fallback_of(s)  # another backend: Clarabel's is the fast solver, and vice versa
         if fallback is not None and _needs_fallback(sol) and not self._past():
             self.info.update(sdp_first_status=sol.status.value, sdp_first_message=sol.message)
-            key = (fallback.value, data.size)
-            expected = _FALLBACK_COST.get(key)
-            left = None if self.deadline is None else self.deadline - time.perf_counter()
-            if left is not None and expected is not None and left < expected:
-                _FALLBACK_COST[key] = _FALLBACK_COST_DECAY * expected  # tried again once it fits
-                self.info["sdp_fallback_skipped"] = (
-                    f"{1e3 * left:.2f} ms left before the deadline, the last {fallback.value} solve of "
-                    f"this shape took {1e3 * expected:.2f} ms")
-            else:
-                t0 = time.perf_counter()
-                try:
-                    second = solve_sdp(data, fallback.value, deadline=self.deadline)
-                except SolverUnavailableError as exc:
-                    self.info["sdp_fallback_error"] = str(exc)
-                else:
-                    _note_fallback_cost(key, time.perf_counter() - t0)
-                    if _better_relaxation(second, sol):
-                        sol, used = second, fallback.value
+            second = self._fallback_relaxation(data, fallback)
+            if second is not None and _better_relaxation(second, sol):
+                sol, used = second, fallback.value
         self.info.update(sdp_status=sol.status.value, sdp_iterations=sol.iterations, sdp_solver=used)
         if sol.message:
             self.info["sdp_message"] = sol.message
         return sol
+
+    def _fallback_relaxation(self, data: SDPData, fallback: SDPSolver) -> SDPSolution | None:
+        """The relaxation solved by the fallback backend, or None: the backend is missing, or under
+        a deadline the time left is less than its last solve of this order took (:data:`_FALLBACK_COST`)."""
+        key = (fallback.value, data.size)
+        expected = _FALLBACK_COST.get(key)
+        left = None if self.deadline is None else self.deadline - time.perf_counter()
+        if left is not None and expected is not None and left < expected:
+            _note_fallback_cost(key, 0.0)  # the estimate shrinks: tried again once it fits
+            self.info["sdp_fallback_skipped"] = (
+                f"{1e3 * left:.2f} ms left before the deadline, the last {fallback.value} solve of "
+                f"this shape took {1e3 * expected:.2f} ms")
+            return None
+        t0 = time.perf_counter()
+        try:
+            second = solve_sdp(data, fallback.value, deadline=self.deadline)
+        except SolverUnavailableError as exc:
+            self.info["sdp_fallback_error"] = str(exc)
+            return None
+        _note_fallback_cost(key, time.perf_counter() - t0)
+        return second
 
     # -- rank one, Algorithm 1, refinement ------------------------------------------------------
     def _after_relaxation(self, sol: SDPSolution) -> DiscriminationResult:

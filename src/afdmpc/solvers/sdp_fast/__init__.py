@@ -67,8 +67,8 @@ Householder tridiagonalisation and Sturm bisection, both backward stable like LA
 
 Deadline: ``solve(data, deadline=t)`` (a ``time.perf_counter()`` value) stops the iteration
 before ``t``: an iteration is started only if it would end by ``t``, judged by the time the
-one before took (read from a compiled clock, see :mod:`.clock`; the driver also
-checks ``t`` between rounds of constraint generation) and returns ``TIME_LIMIT`` with the best iterate and
+one before took (read from a compiled clock, see :mod:`.clock`; the driver also checks ``t``
+between rounds of constraint generation), and returns ``TIME_LIMIT`` with the best iterate and
 its certified bound, if the certificate holds there.
 
 The package: :mod:`.linalg` (Cholesky, Householder + Sturm, step brackets), :mod:`.operators`

@@ -447,7 +447,7 @@ def _iterate(P, X, W, info, it0, gap_tol, feas_tol, max_iter, trace_scale, deadl
     it = it0
     check_feas = max(feas_tol, check_tol)
     last = 0.0  # the wall time of the last iteration of this call (0 before the second)
-    started = now() if timed else 0.0
+    started = 0.0  # when the last iteration started
     for it in range(it0, max_iter + 1):
         if timed:
             t_now = now()
