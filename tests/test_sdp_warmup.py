@@ -16,10 +16,10 @@ from numba.core.registry import CPUDispatcher
 
 import afdmpc
 from afdmpc import identification_kernels
-from afdmpc.solvers import multistart, randomization, refine
+from afdmpc.solvers import multistart, randomization, refine, warm_start
 from afdmpc.solvers.sdp_fast import certificate, clock, generation, ipm, layout, linalg, operators
 
-MODULES = (randomization, refine, multistart, identification_kernels, ipm, certificate, generation, linalg,
+MODULES = (randomization, refine, multistart, warm_start, identification_kernels, ipm, certificate, generation, linalg,
            operators, layout, clock)
 
 

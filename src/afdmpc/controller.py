@@ -309,6 +309,9 @@ class Controller:
         self._solve: DiscriminationSolver = (functools.partial(solve_discrimination, memory=self._sdp_memory)
                                              if solve_fn is None else _Checked(solve_fn))
         self._qp: TrackingQPSolver = solve_tracking_qp if qp_fn is None else qp_fn
+        # the built-in solver starts each step from the last plan shifted (an injected one keeps
+        # the DiscriminationSolver signature)
+        self._warm_starts = solve_fn is None and settings.warm_start and settings.method is SolveMethod.REFINED
         self.reset()
         if settings.kind.is_nonconvex and solve_fn is None:
             self._warm_up()
@@ -645,6 +648,9 @@ class Controller:
             return DiscriminationResult(None, float("nan"), None, SolveStatus.TIME_LIMIT, s.method.value,
                                         info=SolverInfo(deadline_hit="before the nonconvex solve"))
         try:
+            if self._warm_starts:
+                return self._solve(problem, settings=self._solver_settings, rng=self._rng, deadline=deadline,
+                                   warm_start=self._shifted_plan())  # type: ignore[call-arg]
             return self._solve(problem, settings=self._solver_settings, rng=self._rng, deadline=deadline)
         except _PASS_THROUGH:
             raise
@@ -688,12 +694,17 @@ class Controller:
         chain += resorts
         return next(c for c in resorts if self._admissible(c.plan))
 
+    def _shifted_plan(self) -> np.ndarray | None:
+        """The last step's plan shifted by one sample (its last input held), None before the first."""
+        T_f, m = self.settings.horizon, self.n_inputs
+        if self._plan is not None and self._plan.shape == (T_f * m,):
+            return np.concatenate([self._plan[m:], self._plan[-m:]])
+        return None
+
     def _last_resorts(self) -> list[_Candidate]:
         """The shifted previous plan, then the last input held (always admissible once clipped)."""
-        T_f, m = self.settings.horizon, self.n_inputs
-        shifted = None
-        if self._plan is not None and self._plan.shape == (T_f * m,):
-            shifted = np.concatenate([self._plan[m:], self._plan[-m:]])
+        shifted = self._shifted_plan()
+        T_f = self.settings.horizon
         held = (np.full(T_f, self._clip(self._u_prev)) if self._siso
                 else np.tile(self._clip_vector(self._u_prev), T_f))
         return [_Candidate(shifted, Fallback.SHIFTED_PLAN), _Candidate(held, Fallback.HOLD_LAST)]

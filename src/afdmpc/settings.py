@@ -349,6 +349,12 @@ class SolverSettings:
         :data:`~afdmpc.solvers.multistart.VERTEX_MAX_TERMS` terms or under a time limit.  Never
         worse than the point it starts from; on the example's closed loops it reaches the certified optimum on the
         few steps where the refinement from the draws stops at a local minimum.
+    warm_start
+        ``"refined"``, when the caller passes a warm start (the controller: the last plan shifted
+        by one sample): refine it and try to certify the point reached as the global optimum by
+        a dual certificate of the relaxation (:mod:`~afdmpc.solvers.warm_start`); when that
+        holds (the relaxation is tight there, within ``1e-9``), the relaxation is not solved.
+        False: always solve the relaxation first.
     global_time_limit_s
         ``"global"`` without a budget: SCIP's time limit.
     """
@@ -367,6 +373,7 @@ class SolverSettings:
     bb_max_nodes: int = 64
     bb_time_ms: float | None = None
     vertex_starts: int = 2
+    warm_start: bool = True
     global_time_limit_s: float = 60.0
 
     def __post_init__(self) -> None:
@@ -389,6 +396,8 @@ class SolverSettings:
         bb_time = number_setting("bb_time_ms", self.bb_time_ms, optional=True, lo=0.0, strict=True)
         set_(self, "bb_time_ms", None if bb_time is None or math.isinf(bb_time) else bb_time)
         set_(self, "vertex_starts", integer_setting("vertex_starts", self.vertex_starts, 0, 1000))
+        if not isinstance(self.warm_start, bool):
+            raise SettingsError(f"expected True or False, got {self.warm_start!r}", field="warm_start")
         set_(self, "global_time_limit_s", number_setting("global_time_limit_s", self.global_time_limit_s,
                                                          lo=0.0, strict=True))
 
@@ -540,6 +549,11 @@ class ControllerSettings:
     vertex_starts
         Refinements from vertices of the input box on a step whose gap stays open after the
         refinement (0: none); see :class:`SolverSettings`.
+    warm_start
+        ``"refined"``: start each step from the last plan shifted by one sample, and skip the
+        relaxation when the local optimum reached from there is certified global by the
+        relaxation's dual (:attr:`SolverSettings.warm_start`); False: solve the relaxation at
+        every step.
     u_prev
         ``u(-1)``.
     prior_mode
@@ -580,6 +594,7 @@ class ControllerSettings:
     branch_bound: BranchBoundMode = BranchBoundMode.DEADLINE
     bb_time_ms: float | None = None
     vertex_starts: int = 2
+    warm_start: bool = True
     u_prev: Channels = 0.0
     prior_mode: int = 0
     tie_tol: float = 1e-9
@@ -626,7 +641,7 @@ class ControllerSettings:
         solver = SolverSettings(method=self.method, n_draws=self.n_draws, seed=self.seed,
                                 sdp_solver=self.sdp_solver, time_budget_ms=self.time_budget_ms,
                                 branch_bound=self.branch_bound, bb_time_ms=self.bb_time_ms,
-                                vertex_starts=self.vertex_starts)
+                                vertex_starts=self.vertex_starts, warm_start=self.warm_start)
         set_(self, "vertex_starts", solver.vertex_starts)
         set_(self, "branch_bound", solver.branch_bound)
         set_(self, "bb_time_ms", solver.bb_time_ms)
@@ -720,7 +735,7 @@ class ControllerSettings:
         return SolverSettings(method=self.method, n_draws=self.n_draws, seed=self.seed,
                               sdp_solver=self.sdp_solver, time_budget_ms=self.time_budget_ms,
                               branch_bound=self.branch_bound, bb_time_ms=self.bb_time_ms,
-                              vertex_starts=self.vertex_starts)
+                              vertex_starts=self.vertex_starts, warm_start=self.warm_start)
 
     @property
     def dither(self) -> DitherSettings:

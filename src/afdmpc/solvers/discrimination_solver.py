@@ -55,6 +55,8 @@ from .randomization import CLIP_TOL, LineData, checked_point, randomize, violati
 from .refine import Refiner, RefineStatus
 from .sdp import SDPData, SDPSolution, SDPStatus, relax, solve_sdp
 from .sdp_fast.generation import WorkingSetMemory
+from .warm_start import certified_start
+from .warm_start import warm_up as warm_up_warm_start
 
 __all__ = ["solve_discrimination", "SolverSettings", "WorkingSetMemory", "warm_up", "METHODS", "OPTIMALITY_GAP",
            "FEASIBILITY_TOL", "BOUND_TOL"]
@@ -236,7 +238,8 @@ def _generator(rng: object, settings: SolverSettings) -> np.random.Generator:
 
 def solve_discrimination(problem: DiscriminationProblem, settings: SolverSettings | None = None,
                          rng: np.random.Generator | None = None, *, deadline: float | None = None,
-                         memory: WorkingSetMemory | None = None, **overrides: Any) -> DiscriminationResult:
+                         memory: WorkingSetMemory | None = None, warm_start: object = None,
+                         **overrides: Any) -> DiscriminationResult:
     """Solve the discrimination problem (the common form of eqs. (11)-(13)); see the module docstring.
 
     Parameters
@@ -261,6 +264,13 @@ def solve_discrimination(problem: DiscriminationProblem, settings: SolverSetting
         loop, or None: the fast SDP solver's constraint generation then starts from the rows
         active at the previous relaxation of the same shape (fewer rows and rounds on the large
         banks; the bound is the relaxation's either way, within its tolerance).
+    warm_start
+        A point of ``n`` entries near the solution (in a closed loop: the last plan shifted by
+        one sample), or None.  With ``"refined"`` and the setting ``warm_start`` (on by
+        default) it is refined first, and when the point reached is certified globally optimal
+        by a dual certificate of the relaxation (:mod:`.warm_start`), that point is returned
+        without solving the relaxation (``info["warm_start"]`` says ``"certified"``, or why not;
+        the generator advances as the draws would have advanced it).
     **overrides
         Fields of :class:`~afdmpc.settings.SolverSettings` that replace those of ``settings``:
         ``solve_discrimination(problem, method="refined", n_draws=50, seed=0)``.
@@ -297,7 +307,27 @@ def solve_discrimination(problem: DiscriminationProblem, settings: SolverSetting
     if s.method is SolveMethod.GLOBAL:
         return _solve_global(problem, s, deadline, t_start)
     check_draws(s.n_draws, problem.n)
-    return _Solve(problem, s, _generator(rng, s), deadline, t_start, memory).run()
+    start = _warm_start_point(warm_start, problem.n)
+    return _Solve(problem, s, _generator(rng, s), deadline, t_start, memory, start).run()
+
+
+def _warm_start_point(warm_start: object, n: int) -> np.ndarray | None:
+    """``warm_start`` as a float vector of ``n`` entries (None: none); a SettingsError otherwise."""
+    if warm_start is None:
+        return None
+    try:
+        point = np.array(warm_start, dtype=float).reshape(-1)
+    except (TypeError, ValueError, OverflowError):
+        point = None
+    if point is None or point.shape != (n,) or not np.isrealobj(point):
+        raise SettingsError(f"expected {n} real numbers or None, got {_short(warm_start)}", field="warm_start")
+    return point
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
 
 
 class _Solve:
@@ -305,9 +335,11 @@ class _Solve:
 
     def __init__(self, problem: DiscriminationProblem, settings: SolverSettings,
                  rng: np.random.Generator, deadline: float | None, t_start: float,
-                 memory: WorkingSetMemory | None = None) -> None:
+                 memory: WorkingSetMemory | None = None, warm_start: np.ndarray | None = None) -> None:
         self.problem = problem
         self.memory = memory
+        self.warm_start = warm_start if settings.warm_start and settings.method is SolveMethod.REFINED else None
+        self.line_data: LineData | None = None
         self.s = settings
         self.rng = rng
         self.deadline = deadline  # the hard one: everything stops there
@@ -339,15 +371,22 @@ class _Solve:
         return result
 
     def run(self) -> DiscriminationResult:
+        data = None
+        if self.warm_start is not None:
+            data = relax(self.problem, tighten=self.s.tighten)
+            certified = self._certified_start(data, self.warm_start)
+            if certified is not None:
+                return certified
+        t_sdp = self.t_start if data is None else time.perf_counter()
         try:
-            sol = self._relaxation()
+            sol = self._relaxation(data)
         except (SolverUnavailableError, SettingsError):
             raise
         except Exception as exc:  # noqa: BLE001 - numerical trouble must not raise
-            self.timings["sdp"] = 1e3 * (time.perf_counter() - self.t_start)
+            self.timings["sdp"] = 1e3 * (time.perf_counter() - t_sdp)
             self.info["error"] = f"relaxation: {exc!r}"
             return self.finish(None, math.nan, None, SolveStatus.FAILED)
-        self.timings["sdp"] = 1e3 * (time.perf_counter() - self.t_start)
+        self.timings["sdp"] = 1e3 * (time.perf_counter() - t_sdp)
         if sol.U is None or not np.all(np.isfinite(sol.U)):
             status = _SDP_STATUS[sol.status] if sol.U is None else SolveStatus.FAILED
             if status is SolveStatus.SUBOPTIMAL:  # inaccurate, but no matrix
@@ -366,10 +405,35 @@ class _Solve:
             self.info["error"] = repr(exc)
             return self.finish(None, math.nan, sol.lower_bound, SolveStatus.FAILED, sol.rank, self.s.n_draws)
 
+    # -- the warm start, certified by the relaxation's dual ------------------------------------
+    def _certified_start(self, data: SDPData, start: np.ndarray) -> DiscriminationResult | None:
+        """The refined warm start when it is certified optimal (:func:`.warm_start.certified_start`),
+        else None (``info["warm_start"]`` says why; the relaxation is then solved as without it)."""
+        t0 = time.perf_counter()
+        s, problem = self.s, self.problem
+        try:
+            self.line_data = LineData(problem)
+            refiner = Refiner(problem, max_iter=s.max_refine_iter, line_data=self.line_data)
+            local = certified_start(problem, start, data, refiner, deadline=self.soft)
+        except Exception as exc:  # noqa: BLE001 - numerical trouble must not raise: the relaxation follows
+            self.info["warm_start"] = f"failed: {exc!r}"
+            self.timings["warm_start"] = 1e3 * (time.perf_counter() - t0)
+            return None
+        self.timings["warm_start"] = 1e3 * (time.perf_counter() - t0)
+        if not local.certified or local.u is None:
+            self.info["warm_start"] = local.reason
+            return None
+        # the generator advances as the draws would have advanced it (as for the relaxed centre)
+        self.rng.standard_normal((s.n_draws, problem.n))
+        self.info["warm_start"] = "certified"
+        self.timings.update(sdp=0.0, randomization=0.0, refine=0.0)
+        return self.finish(local.u, local.objective, local.lower_bound, SolveStatus.OPTIMAL, 1, 0)
+
     # -- the relaxation (14), with the fallback backend ---------------------------------------
-    def _relaxation(self) -> SDPSolution:
+    def _relaxation(self, data: SDPData | None = None) -> SDPSolution:
         s = self.s
-        data = relax(self.problem, tighten=s.tighten)
+        if data is None:
+            data = relax(self.problem, tighten=s.tighten)
         options: dict[str, Any] = {}
         if self.memory is not None and s.sdp_solver is SDPSolver.FAST:
             options["memory"] = self.memory
@@ -438,7 +502,7 @@ class _Solve:
 
         # Algorithm 1
         U = _repair_centre(problem, U, phi, self.info)
-        line_data = LineData(problem)
+        line_data = LineData(problem) if self.line_data is None else self.line_data
         rand = randomize(problem, U, s.n_draws, self.rng, deadline=self.soft, line_data=line_data)
         t1 = time.perf_counter()
         self.timings["randomization"] = 1e3 * (t1 - t0)
@@ -671,6 +735,7 @@ def warm_up(sdp_solver: str = "fast") -> None:
     solve_discrimination(problem, method="refined", n_draws=4, sdp_solver=sdp_solver)
     warm_up_branch_bound(sdp_solver)
     warm_up_multistart()
+    warm_up_warm_start()
     U = np.eye(3)
     randomize(problem, U, 2, 0)
     Refiner(problem).run(np.array([0.9, 0.9]))

@@ -351,6 +351,7 @@ def _built(cls: type, values: Mapping[str, Any]) -> Any:
 class SolveTimings(FieldMapping):
     """Wall times of one discrimination solve, in ms (None: the phase did not run)."""
 
+    warm_start: float | None = None
     sdp: float | None = None
     randomization: float | None = None
     refine: float | None = None
@@ -368,6 +369,7 @@ class SolveTimings(FieldMapping):
 class SolverInfo(FieldMapping):
     """What a discrimination solve did, beyond its result (None: does not apply)."""
 
+    warm_start: str | None = None
     sdp_solver: str | None = None
     sdp_status: str | None = None
     sdp_iterations: int | None = None

@@ -1,0 +1,328 @@
+"""A certified warm start: a local optimum proved global by a dual certificate of the relaxation.
+
+In a closed loop the problem of one step is close to the last one's, and the last plan shifted
+by one sample is close to the new optimum.  Where the relaxation (14) is tight, a local optimum
+``u*`` reached from there is the global one, and the relaxation's dual has a point that proves
+it: at a KKT point of the problem in the common form of eqs. (11)-(13),
+
+.. math::
+
+    \\nabla J(u^*) - \\sum_{k \\in A} \\mu_k \\nabla q_k(u^*) + \\sum_{j \\in B} \\kappa_j \\sigma_j a_j = 0,
+    \\qquad \\textstyle\\sum_k \\mu_k = 1,\\; \\mu, \\kappa \\ge 0,
+
+(``A`` the terms at their minimum ``s``, ``B`` the bounds met, ``sigma_j = +-1`` their sides,
+``a_j`` the rows of ``Q_c``), the multipliers ``mu_k``, ``nu_j = kappa_j / 2`` and the ``lambda``
+that makes ``Z [u*; 1] = 0`` (the last row of ``Z x = 0``) are a dual point of (14) whose
+objective ``lambda - sum nu`` equals ``f(u*)``.  It is a valid lower bound exactly when ``Z`` is
+positive semidefinite, which :func:`~afdmpc.solvers.sdp.certify_dual` checks (with its repair by
+the trace direction, which lowers the bound by a few rounding errors).  A point whose objective
+is within :data:`CERTIFIED_GAP` (relative) of the bound so certified is optimal to the tolerance
+of an SDP solve, and the relaxation need not be solved at all.
+
+:func:`certified_start` is that path: the refinement of :mod:`.refine` from the warm start (two
+QPs, median, on the example's loop), the active sets read off the point, a Gauss-Newton polish
+of the KKT system above (a least-squares step, so that a degenerate vertex, with more active
+rows than unknowns, is no obstacle), then the certificate.  It fails, and says why, when the
+start is not feasible, the polished multipliers have the wrong sign, or the bound is short of
+the point's objective (a local optimum that is not global, or a relaxation that is not tight
+there): the caller then solves the relaxation as without a warm start.  Separation constraints
+(problem (12) with hard separation) are not handled here: such a problem always goes to the
+relaxation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .problem import FEASIBILITY_TOL, DiscriminationProblem
+from .randomization import _kernel_data, checked_point
+from .refine import Refiner
+from .sdp import SDPData
+
+__all__ = ["CERTIFIED_GAP", "LocalCertificate", "certify_point", "certified_start"]
+
+#: A point within this relative gap of its certified bound is taken as the global optimum (the
+#: tolerance of the SDP solve, as the relaxed centre's test of :mod:`.discrimination_solver`).
+CERTIFIED_GAP = 1e-9
+#: A term is taken as active when it is within this (relative) of the smallest ...
+_TERM_ACTIVE = 1e-6
+#: ... and a bound when ``|a_j'u + b_j|`` is within this of 1.
+_BOUND_ACTIVE = 1e-7
+#: Gauss-Newton steps of the KKT polish at most (it converges in two or three).
+_POLISH_STEPS = 8
+#: A polished multiplier below ``-_SIGN_TOL * (1 + max |multiplier|)`` has the wrong sign.
+_SIGN_TOL = 1e-9
+
+
+@njit(cache=True)
+def _active_sets(u, Q_c, q_c, M, m, z, term_tol, bound_tol):
+    """The terms within ``term_tol`` (relative) of the smallest at ``u``, the bounds met to
+    ``bound_tol`` and their sides: ``(terms, bounds, signs)``."""
+    K, n = m.shape
+    values = np.empty(K)
+    lowest = np.inf
+    for k in range(K):
+        acc = z[k]
+        for i in range(n):
+            row = 2.0 * m[k, i]
+            for j in range(n):
+                row += M[k, i, j] * u[j]
+            acc += u[i] * row
+        values[k] = acc
+        lowest = min(lowest, acc)
+    cut = lowest + term_tol * (1.0 + abs(lowest))
+    terms = np.flatnonzero(values <= cut)
+    J = q_c.shape[0]
+    rows = np.empty(J)
+    for j in range(J):
+        acc = q_c[j]
+        for i in range(n):
+            acc += Q_c[j, i] * u[i]
+        rows[j] = acc
+    bounds = np.flatnonzero(np.abs(rows) >= 1.0 - bound_tol)
+    signs = np.sign(rows[bounds])
+    return terms, bounds, signs
+
+
+@njit(cache=True)
+def _kkt_residual(u, mu, kappa, s, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, r, G):
+    """The KKT residual (stationarity, active terms at ``s``, active bounds met, ``sum mu = 1``)
+    into ``r``, the active terms' gradients ``2 (M_k u + m_k)`` into ``G``; returns ``max |r|``."""
+    n = u.shape[0]
+    nA, nB = terms.shape[0], bounds.shape[0]
+    for i in range(n):
+        acc = 2.0 * q_J[i]
+        for j in range(n):
+            acc += 2.0 * Q_J[i, j] * u[j]
+        r[i] = acc
+    total = 0.0
+    for a in range(nA):
+        k = terms[a]
+        value = z[k]
+        for i in range(n):
+            row = m[k, i]
+            for j in range(n):
+                row += M[k, i, j] * u[j]
+            G[a, i] = 2.0 * row
+            value += u[i] * (row + m[k, i])
+            r[i] -= mu[a] * G[a, i]
+        r[n + a] = value - s
+        total += mu[a]
+    for b in range(nB):
+        j = bounds[b]
+        acc = q_c[j]
+        for i in range(n):
+            acc += Q_c[j, i] * u[i]
+            r[i] += kappa[b] * signs[b] * Q_c[j, i]
+        r[n + nA + b] = signs[b] * acc - 1.0
+    r[n + nA + nB] = total - 1.0
+    worst = 0.0
+    for i in range(r.shape[0]):
+        worst = max(worst, abs(r[i]))
+    return worst
+
+
+@njit(cache=True)
+def _polish(u0, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps):
+    """Gauss-Newton on the KKT system of the active sets from ``u0`` (multipliers from the
+    least-squares fit of stationarity at ``u0``).  Returns ``(ok, u, mu, kappa, s)``; ``ok`` is
+    False when a step is not finite."""
+    n = u0.shape[0]
+    nA, nB = terms.shape[0], bounds.shape[0]
+    N = n + nA + nB + 1
+    u = u0.copy()
+    G = np.empty((max(nA, 1), n))
+    r = np.empty(N)
+    # the multipliers that fit stationarity (and sum mu = 1) best at u0
+    mu = np.zeros(nA)
+    kappa = np.zeros(nB)
+    s = np.inf
+    for a in range(nA):
+        k = terms[a]
+        value = z[k]
+        for i in range(n):
+            row = m[k, i]
+            for j in range(n):
+                row += M[k, i, j] * u[j]
+            value += u[i] * (row + m[k, i])
+        s = min(s, value)
+    if nA == 0:
+        s = 0.0
+    _kkt_residual(u, mu, kappa, s, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, r, G)
+    fit = np.zeros((n + 1, nA + nB))
+    rhs = np.zeros(n + 1)
+    for i in range(n):
+        for a in range(nA):
+            fit[i, a] = -G[a, i]
+        for b in range(nB):
+            fit[i, nA + b] = signs[b] * Q_c[bounds[b], i]
+        rhs[i] = -r[i]
+    for a in range(nA):
+        fit[n, a] = 1.0
+    rhs[n] = 1.0
+    if nA + nB > 0:
+        x = np.linalg.lstsq(fit, rhs)[0]
+        mu[:] = x[:nA]
+        kappa[:] = x[nA:]
+    Jac = np.zeros((N, N))
+    scale = 1.0
+    for i in range(n):
+        scale = max(scale, abs(q_J[i]))
+        for j in range(n):
+            scale = max(scale, abs(Q_J[i, j]))
+    for _step in range(steps):
+        worst = _kkt_residual(u, mu, kappa, s, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, r, G)
+        if not worst < np.inf:
+            return False, u, mu, kappa, s
+        if worst <= 1e-14 * scale:
+            break
+        Jac[:, :] = 0.0
+        for i in range(n):
+            for j in range(n):
+                acc = 2.0 * Q_J[i, j]
+                for a in range(nA):
+                    acc -= 2.0 * mu[a] * M[terms[a], i, j]
+                Jac[i, j] = acc
+            for a in range(nA):
+                Jac[i, n + a] = -G[a, i]
+                Jac[n + a, i] = G[a, i]
+            for b in range(nB):
+                Jac[i, n + nA + b] = signs[b] * Q_c[bounds[b], i]
+                Jac[n + nA + b, i] = signs[b] * Q_c[bounds[b], i]
+        for a in range(nA):
+            Jac[n + a, N - 1] = -1.0
+            Jac[N - 1, n + a] = 1.0
+        d = np.linalg.lstsq(Jac, -r)[0]
+        for i in range(N):
+            if not abs(d[i]) < np.inf:
+                return False, u, mu, kappa, s
+        for i in range(n):
+            u[i] += d[i]
+        for a in range(nA):
+            mu[a] += d[n + a]
+        for b in range(nB):
+            kappa[b] += d[n + nA + b]
+        s += d[N - 1]
+    return True, u, mu, kappa, s
+
+
+@njit(cache=True)
+def _dual_point(u, mu, kappa, terms, bounds, signs, q_J, m, z, q_c, K, scale):
+    """The relaxation's dual point (scaled units, :func:`.sdp.relax`) of the KKT multipliers:
+    ``(lam, mu, nu)``, ``lam`` from the last row of ``Z [u; 1] = 0``."""
+    n = u.shape[0]
+    J = q_c.shape[0]
+    mu_full = np.zeros(K)
+    nu = np.zeros(J)
+    lam = 0.0
+    for i in range(n):
+        lam += q_J[i] * u[i]
+    for a in range(terms.shape[0]):
+        k = terms[a]
+        mu_full[k] = mu[a]
+        value = z[k]
+        for i in range(n):
+            value += m[k, i] * u[i]
+        lam -= mu[a] * value
+    lam /= scale
+    for b in range(bounds.shape[0]):
+        j = bounds[b]
+        nu[j] = kappa[b] / (2.0 * scale)
+        # nu_j (h_j'x) h_j[n], with h_j'x = signs[b] at the polished point
+        lam += nu[j] * signs[b] * q_c[j]
+    return lam, mu_full, nu
+
+
+@dataclass(frozen=True, eq=False)
+class LocalCertificate:
+    """What :func:`certify_point` found: the polished point, its objective, the certified bound
+    (None when none could be made) and, when the point is not certified optimal, why."""
+
+    u: np.ndarray | None
+    objective: float
+    lower_bound: float | None
+    reason: str = ""
+
+    @property
+    def certified(self) -> bool:
+        """The point is within :data:`CERTIFIED_GAP` (relative) of its certified bound."""
+        return not self.reason
+
+
+def _failed(reason: str, u: np.ndarray | None = None, objective: float = math.nan,
+            lower_bound: float | None = None) -> LocalCertificate:
+    return LocalCertificate(u, objective, lower_bound, reason)
+
+
+def certify_point(problem: DiscriminationProblem, u: np.ndarray, data: SDPData) -> LocalCertificate:
+    """Polish the local optimum ``u`` of ``problem`` and certify it by the relaxation ``data``
+    (:func:`~afdmpc.solvers.sdp.relax` of the same problem), see the module docstring.
+
+    The bound of a returned certificate is valid whatever ``u`` is (the dual point is checked);
+    ``certified`` says whether it reaches the objective of the polished point."""
+    from .sdp_fast.certificate import _certificate
+    from .sdp_fast.layout import layout
+
+    if len(problem.separation):
+        return _failed("separation constraints are not handled by the warm start")
+    if not len(problem.terms):
+        return _failed("no terms")
+    (Q_J, q_J, M, m, z), (Q_c, q_c, _R, _r, _s) = _kernel_data(problem)
+    point = np.array(u, dtype=float, order="C")
+    terms, bounds, signs = _active_sets(point, Q_c, q_c, M, m, z, _TERM_ACTIVE, _BOUND_ACTIVE)
+    ok, polished, mu, kappa, _s = _polish(point, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, _POLISH_STEPS)
+    if not ok:
+        return _failed("the KKT polish diverged")
+    largest = 1.0 + max(float(np.max(np.abs(mu), initial=0.0)), float(np.max(np.abs(kappa), initial=0.0)))
+    if (mu.size and mu.min() < -_SIGN_TOL * largest) or (kappa.size and kappa.min() < -_SIGN_TOL * largest):
+        return _failed("a multiplier of the KKT point has the wrong sign (not a local minimum of this active set)")
+    violation, objective = checked_point(problem, polished)
+    if not violation <= FEASIBILITY_TOL:
+        polished = point  # the polish left the feasible set: certify the point as it came
+        violation, objective = checked_point(problem, polished)
+        if not violation <= FEASIBILITY_TOL:
+            return _failed(f"the point violates a constraint by {violation:.1e}")
+    scale = data.objective_scale
+    lam, mu_full, nu = _dual_point(polished, np.maximum(mu, 0.0), np.maximum(kappa, 0.0), terms, bounds, signs,
+                                   q_J, m, z, q_c, len(problem.terms), scale)
+    lay = layout(data)
+    cert = _certificate(data, lay, lam, mu_full, nu, np.zeros(lay.L), np.zeros(lay.R))
+    if cert.lower_bound is None:
+        return _failed("the dual point of the KKT multipliers is not dual feasible (Z is not PSD)", polished,
+                       objective)
+    bound = min(scale * cert.lower_bound, objective)
+    gap = (objective - scale * cert.lower_bound) / max(1.0, abs(objective))
+    if gap > CERTIFIED_GAP:
+        return _failed(f"the certified bound is {gap:.1e} (relative) below the point", polished, objective, bound)
+    return LocalCertificate(polished, objective, bound)
+
+
+def certified_start(problem: DiscriminationProblem, u_start: np.ndarray, data: SDPData, refiner: Refiner,
+                    deadline: float | None = None) -> LocalCertificate:
+    """Refine ``u_start`` (by ``refiner``, of the same problem) and certify the point reached
+    (:func:`certify_point`); an infeasible or non-finite start is refused with its reason."""
+    start = np.array(u_start, dtype=float, order="C").reshape(-1)
+    if start.shape != (problem.n,):
+        return _failed(f"the warm start has {start.size} entries, the problem {problem.n}")
+    violation, _objective = checked_point(problem, start)
+    if not violation <= 1e-7:
+        return _failed("the warm start is not feasible" if math.isfinite(violation) else "the warm start is not finite")
+    result = refiner.run(start, deadline=deadline)
+    return certify_point(problem, result.u, data)
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) the kernels of :func:`certified_start` with the argument
+    types a control step passes them, on a tiny problem whose warm start is certified."""
+    from .sdp import relax
+
+    terms = [(np.diag([0.2, 0.1]), np.array([0.05, 0.0]), 1.0), (np.diag([0.1, 0.2]), np.zeros(2), 1.2)]
+    problem = DiscriminationProblem(Q_J=np.eye(2), q_J=np.array([0.3, -0.2]), terms=terms, Q_c=np.eye(2),
+                                    q_c=np.zeros(2))
+    data = relax(problem)
+    certified_start(problem, np.array([0.1, 0.1]), data, Refiner(problem))
+    certify_point(problem, np.array([-1.0, 0.2]), data)  # on a bound (refused: its multiplier has the wrong sign)
