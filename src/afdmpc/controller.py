@@ -81,6 +81,7 @@ from .solvers.problem import (
     verified_result,
 )
 from .solvers.qp import QPResult, QPStatus, TrackingQPSolver, solve_tracking_qp, verified_qp_result
+from .solvers.warm_start import CERTIFIED_GAP
 
 __all__ = ["Fallback", "StepResult", "StepTimings", "DiscriminationSolver", "TrackingQPSolver", "Controller"]
 
@@ -345,6 +346,7 @@ class Controller:
         self._fit_stale = False
         self._problem: DiscriminationProblem | None = None
         self._plan: np.ndarray | None = None
+        self._last_tight = True  # whether the last solve ended at its certified bound (see _nonconvex)
         self._sdp_memory.clear()
         if self.diagnoser is not None:
             self.diagnoser.reset()
@@ -649,8 +651,12 @@ class Controller:
                                         info=SolverInfo(deadline_hit="before the nonconvex solve"))
         try:
             if self._warm_starts:
-                return self._solve(problem, settings=self._solver_settings, rng=self._rng, deadline=deadline,
-                                   warm_start=self._shifted_plan())  # type: ignore[call-arg]
+                # after a loose step the next is loose too, nearly always: no warm start then
+                start = self._shifted_plan() if self._last_tight else None
+                result = self._solve(problem, settings=self._solver_settings, rng=self._rng, deadline=deadline,
+                                     warm_start=start)  # type: ignore[call-arg]
+                self._last_tight = _tight(result)
+                return result
             return self._solve(problem, settings=self._solver_settings, rng=self._rng, deadline=deadline)
         except _PASS_THROUGH:
             raise
@@ -798,6 +804,13 @@ class Controller:
         if du_max is not None:
             u = min(max(u, self._u_prev - du_max), self._u_prev + du_max)
         return float(min(max(u, u_min), u_max))
+
+
+def _tight(result: DiscriminationResult) -> bool:
+    """Whether a solve ended at its certified bound, to the tolerance of the certified warm start."""
+    if result.u is None or result.lower_bound is None or not math.isfinite(result.objective):
+        return False
+    return result.objective - result.lower_bound <= CERTIFIED_GAP * max(1.0, abs(result.objective))
 
 
 def _default_rho_j(discriminator: Discriminator) -> float:

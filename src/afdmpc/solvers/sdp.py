@@ -248,7 +248,7 @@ def _trace_direction(h: np.ndarray, n: int) -> tuple[np.ndarray, float, float]:
     if J == 0:
         return np.zeros(0), 0.0, 0.0
     A, b = h[:, :n], h[:, n]
-    sigma, V = np.linalg.eigh(A.T @ A)
+    sigma, V = _gram_eigen(np.ascontiguousarray(A).tobytes(), J, n)
     if sigma[0] <= 1e-12 * max(1.0, sigma[-1]):
         return np.zeros(J), 0.0, 0.0
     g = V.T @ (A.T @ b)
@@ -267,6 +267,15 @@ def _trace_direction(h: np.ndarray, n: int) -> tuple[np.ndarray, float, float]:
     if not min_eig > 0.5:
         return np.zeros(J), 0.0, 0.0
     return nu, lam, min_eig
+
+
+@lru_cache(maxsize=16)
+def _gram_eigen(A_bytes: bytes, J: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``eigh(A'A)`` of the bound rows ``A`` (J, n), memoised on their bytes: where only the
+    offsets ``b`` move from step to step (rate bounds, output bounds), it is computed once."""
+    A = np.frombuffer(A_bytes, dtype=float).reshape(J, n)
+    sigma, V = np.linalg.eigh(A.T @ A)
+    return _frozen(sigma), _frozen(V)
 
 
 @lru_cache(maxsize=64)

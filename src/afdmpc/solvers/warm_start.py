@@ -54,6 +54,8 @@ _TERM_ACTIVE = 1e-6
 _BOUND_ACTIVE = 1e-7
 #: Gauss-Newton steps of the KKT polish at most (it converges in two or three).
 _POLISH_STEPS = 8
+#: Pivots of the QR factorisation below this share of the first count as zero (rank deficiency).
+_RANK_TOL = 1e-12
 #: A polished multiplier below ``-_SIGN_TOL * (1 + max |multiplier|)`` has the wrong sign.
 _SIGN_TOL = 1e-9
 
@@ -127,10 +129,78 @@ def _kkt_residual(u, mu, kappa, s, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, s
 
 
 @njit(cache=True)
+def _basic_solution(A_in, b_in):
+    """A basic least-squares solution of ``A x = b`` by Householder QR with column pivoting: the
+    columns past the numerical rank (pivots below ``_RANK_TOL`` of the first) get zero, the others
+    solve the triangular system.  For a consistent rank-deficient system (the KKT system of a
+    degenerate vertex) it is an exact solution, at a tenth of the cost of LAPACK's SVD-based
+    ``lstsq`` at these sizes."""
+    A = A_in.copy()
+    b = b_in.copy()
+    rows, cols = A.shape
+    perm = np.arange(cols)
+    v = np.empty(rows)
+    rank = 0
+    first = 0.0
+    for k in range(min(rows, cols)):
+        best, pivot = -1.0, k
+        for j in range(k, cols):  # the column of largest remaining norm
+            acc = 0.0
+            for i in range(k, rows):
+                acc += A[i, j] * A[i, j]
+            if acc > best:
+                best, pivot = acc, j
+        if pivot != k:
+            for i in range(rows):
+                A[i, k], A[i, pivot] = A[i, pivot], A[i, k]
+            perm[k], perm[pivot] = perm[pivot], perm[k]
+        alpha = math.sqrt(best)
+        if k == 0:
+            first = alpha
+        if not alpha > _RANK_TOL * first:
+            break
+        rank = k + 1
+        if A[k, k] > 0.0:
+            alpha = -alpha
+        vnorm2 = 0.0
+        for i in range(k, rows):
+            v[i] = A[i, k]
+        v[k] -= alpha
+        for i in range(k, rows):
+            vnorm2 += v[i] * v[i]
+        if vnorm2 > 0.0:
+            for j in range(k, cols):
+                acc = 0.0
+                for i in range(k, rows):
+                    acc += v[i] * A[i, j]
+                tau = 2.0 * acc / vnorm2
+                for i in range(k, rows):
+                    A[i, j] -= tau * v[i]
+            acc = 0.0
+            for i in range(k, rows):
+                acc += v[i] * b[i]
+            tau = 2.0 * acc / vnorm2
+            for i in range(k, rows):
+                b[i] -= tau * v[i]
+    y = np.zeros(rank)
+    for i in range(rank - 1, -1, -1):
+        acc = b[i]
+        for j in range(i + 1, rank):
+            acc -= A[i, j] * y[j]
+        y[i] = acc / A[i, i]
+    x = np.zeros(cols)
+    for i in range(rank):
+        x[perm[i]] = y[i]
+    return x
+
+
+@njit(cache=True)
 def _polish(u0, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps):
     """Gauss-Newton on the KKT system of the active sets from ``u0`` (multipliers from the
-    least-squares fit of stationarity at ``u0``).  Returns ``(ok, u, mu, kappa, s)``; ``ok`` is
-    False when a step is not finite."""
+    least-squares fit of stationarity at ``u0``), each step a basic least-squares solution
+    (:func:`_basic_solution`: a degenerate vertex, with more active rows than unknowns, is the
+    usual case of a saturated plan).  Returns ``(ok, u, mu, kappa, s)``; ``ok`` is False when a
+    step is not finite."""
     n = u0.shape[0]
     nA, nB = terms.shape[0], bounds.shape[0]
     N = n + nA + nB + 1
@@ -165,7 +235,7 @@ def _polish(u0, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps):
         fit[n, a] = 1.0
     rhs[n] = 1.0
     if nA + nB > 0:
-        x = np.linalg.lstsq(fit, rhs)[0]
+        x = _basic_solution(fit, rhs)
         mu[:] = x[:nA]
         kappa[:] = x[nA:]
     Jac = np.zeros((N, N))
@@ -174,12 +244,15 @@ def _polish(u0, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps):
         scale = max(scale, abs(q_J[i]))
         for j in range(n):
             scale = max(scale, abs(Q_J[i, j]))
+    previous = np.inf
     for _step in range(steps):
         worst = _kkt_residual(u, mu, kappa, s, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, r, G)
         if not worst < np.inf:
             return False, u, mu, kappa, s
-        if worst <= 1e-14 * scale:
+        # converged, or at the floor that rounding sets (a step no longer halves the residual)
+        if worst <= 1e-14 * scale or worst > 0.5 * previous:
             break
+        previous = worst
         Jac[:, :] = 0.0
         for i in range(n):
             for j in range(n):
@@ -196,7 +269,7 @@ def _polish(u0, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps):
         for a in range(nA):
             Jac[n + a, N - 1] = -1.0
             Jac[N - 1, n + a] = 1.0
-        d = np.linalg.lstsq(Jac, -r)[0]
+        d = _basic_solution(Jac, -r)
         for i in range(N):
             if not abs(d[i]) < np.inf:
                 return False, u, mu, kappa, s

@@ -1,0 +1,168 @@
+"""The certified warm start (:mod:`afdmpc.solvers.warm_start`): the least-squares kernel, the
+validity of the bound against independent SDP solves, the solver's shortcut and the controller's use."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from factories import concave_problem
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import afdmpc
+from afdmpc.errors import SettingsError
+from afdmpc.settings import ControllerSettings, SolverSettings
+from afdmpc.solvers.discrimination_solver import solve_discrimination
+from afdmpc.solvers.problem import DiscriminationProblem
+from afdmpc.solvers.refine import Refiner
+from afdmpc.solvers.sdp import relax, solve_sdp
+from afdmpc.solvers.warm_start import CERTIFIED_GAP, _basic_solution, certified_start, certify_point
+
+
+@pytest.fixture(scope="module")
+def loop_problems():
+    """The problems and plans of a closed loop of the paper's example (relaxation path)."""
+    scenario = afdmpc.load_scenario("pitch-fault").with_(steps=40)
+    settings = scenario.controller.replace(kind="discriminating", warm_start=False)
+    steps = []
+    afdmpc.simulate(scenario, settings, noise_sigma=0.005, seed=2, on_step=lambda k, r: steps.append(r))
+    return [(steps[k].problem, steps[k].discrimination, steps[k - 1].plan) for k in range(1, len(steps))
+            if steps[k].problem is not None]
+
+
+def _shifted(plan: np.ndarray) -> np.ndarray:
+    return np.append(plan[1:], plan[-1])
+
+
+@settings(max_examples=60, deadline=None)
+@given(rows=st.integers(1, 14), cols=st.integers(1, 14), rank=st.integers(0, 14), seed=st.integers(0, 2**31))
+def test_the_basic_solution_solves_a_consistent_system_of_any_rank(rows, cols, rank, seed):
+    rng = np.random.default_rng(seed)
+    rank = min(rank, rows, cols)
+    A = rng.standard_normal((rows, rank)) @ rng.standard_normal((rank, cols))
+    b = A @ rng.standard_normal(cols)  # in the range of A
+    x = _basic_solution(A, b)
+    assert np.all(np.isfinite(x))
+    assert np.linalg.norm(A @ x - b) <= 1e-9 * (1.0 + np.linalg.norm(b)) * (1.0 + np.linalg.norm(A))
+    # at most rank(A) nonzero entries (a basic solution)
+    assert np.count_nonzero(x) <= max(np.linalg.matrix_rank(A), 0)
+
+
+def test_a_certified_point_is_the_relaxation_optimum_of_two_independent_solvers(loop_problems):
+    certified = 0
+    for problem, _result, plan in loop_problems[:25]:
+        data = relax(problem)
+        local = certified_start(problem, _shifted(plan), data, Refiner(problem))
+        if not local.certified:
+            continue
+        certified += 1
+        assert problem.is_feasible(local.u, tol=1e-9)
+        assert local.lower_bound <= local.objective
+        for backend in ("fast", "clarabel"):
+            sol = solve_sdp(data, backend)
+            scale = max(1.0, abs(local.objective))
+            # a certified bound is at most the SDP optimum (weak duality) ...
+            assert local.lower_bound <= sol.primal_objective + 1e-7 * scale
+            # ... and the point reaches the SDP's own certified bound
+            assert local.objective - sol.lower_bound <= 1e-7 * scale
+    assert certified >= 10
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_bound_of_any_point_is_valid(seed):
+    """Whatever point is certified, a bound it returns is below the relaxation's optimum."""
+    problem = concave_problem(n=4, seed=seed)
+    data = relax(problem)
+    rng = np.random.default_rng(seed)
+    sdp = solve_sdp(data, "clarabel")
+    for _ in range(5):
+        u = rng.uniform(-1.0, 2.0, problem.n)
+        local = certify_point(problem, u, data)
+        if local.lower_bound is not None:
+            assert local.lower_bound <= sdp.primal_objective + 1e-7 * max(1.0, abs(sdp.primal_objective))
+        if local.certified:
+            assert local.objective <= sdp.primal_objective + 1e-7 * max(1.0, abs(sdp.primal_objective))
+
+
+def test_the_solver_returns_the_certified_start_and_advances_the_generator_as_the_draws(loop_problems):
+    problem, result, plan = next((p, r, pl) for p, r, pl in loop_problems
+                                 if certified_start(p, _shifted(pl), relax(p), Refiner(p)).certified)
+    rng = np.random.default_rng(5)
+    fast = solve_discrimination(problem, rng=rng, n_draws=50, warm_start=_shifted(plan))
+    assert fast.info["warm_start"] == "certified"
+    assert fast.status.value == "optimal" and fast.rank == 1 and fast.n_draws == 0
+    assert fast.timings["warm_start"] > 0 and fast.timings["sdp"] == 0.0
+    slow = solve_discrimination(problem, n_draws=50, warm_start=None)
+    scale = max(1.0, abs(slow.objective))
+    assert fast.objective <= slow.objective + CERTIFIED_GAP * scale
+    assert slow.lower_bound - fast.objective <= 1e-8 * scale
+    expected = np.random.default_rng(5)
+    expected.standard_normal((50, problem.n))
+    assert rng.bit_generator.state == expected.bit_generator.state
+
+
+def test_without_a_certificate_the_relaxation_path_runs_as_without_a_warm_start():
+    problem = concave_problem(n=5, seed=1)  # a loose relaxation: no certificate
+    infeasible = np.full(problem.n, 50.0)
+    for start in (infeasible, np.full(problem.n, np.nan), np.zeros(problem.n)):
+        a = solve_discrimination(problem, seed=3, warm_start=start)
+        b = solve_discrimination(problem, seed=3)
+        assert a.info["warm_start"] != "certified"
+        assert np.array_equal(a.u, b.u) and a.objective == b.objective and a.lower_bound == b.lower_bound
+    off = solve_discrimination(problem, SolverSettings(warm_start=False), seed=3, warm_start=np.zeros(problem.n))
+    assert off.info.get("warm_start") is None
+    sdr = solve_discrimination(problem, method="sdr", seed=3, warm_start=np.zeros(problem.n))
+    assert sdr.info.get("warm_start") is None  # the paper's method as it is
+
+
+def test_separation_constraints_go_to_the_relaxation():
+    problem = DiscriminationProblem(Q_J=np.eye(2), q_J=np.array([0.3, -0.2]),
+                                    terms=[(np.eye(2), np.zeros(2), 0.0)], Q_c=np.eye(2), q_c=np.zeros(2),
+                                    separation=[(np.eye(2), np.zeros(2), 0.5)])
+    r = solve_discrimination(problem, warm_start=np.array([0.9, 0.0]))
+    assert "separation" in r.info["warm_start"]
+    assert r.u is not None and r.info.get("sdp_solver") == "fast"
+
+
+@pytest.mark.parametrize("bad", ["abc", [1.0, 2.0], np.zeros((2, 3)), object(), [1 + 2j] * 5])
+def test_a_malformed_warm_start_is_one_settings_error(bad):
+    problem = concave_problem(n=5, seed=0)
+    with pytest.raises(SettingsError, match="warm_start"):
+        solve_discrimination(problem, warm_start=bad)
+
+
+def test_the_setting_is_validated_and_passed_to_the_solver():
+    with pytest.raises(SettingsError, match="warm_start"):
+        SolverSettings(warm_start="yes")
+    with pytest.raises(SettingsError, match="warm_start"):
+        ControllerSettings(warm_start=1)
+    assert ControllerSettings(warm_start=False).solver.warm_start is False
+    assert ControllerSettings().solver.warm_start is SolverSettings().warm_start is True
+
+
+def test_the_controller_certifies_most_steps_of_the_example_and_off_means_never():
+    scenario = afdmpc.load_scenario("pitch-fault").with_(steps=60)
+    runs = {}
+    for on in (True, False):
+        steps: list = []
+        settings = scenario.controller.replace(kind="discriminating", warm_start=on)
+        afdmpc.simulate(scenario, settings, noise_sigma=0.005, seed=4, on_step=lambda k, r, seen=steps: seen.append(r))
+        runs[on] = [r.discrimination.info.get("warm_start") for r in steps if r.discrimination is not None]
+    assert all(w is None for w in runs[False])
+    assert sum(w == "certified" for w in runs[True]) >= len(runs[True]) // 3
+    assert runs[True][0] is None  # no plan before the first step
+
+
+def test_an_injected_solver_keeps_its_signature():
+    scenario = afdmpc.load_scenario("pitch-fault").with_(steps=4)
+    seen = []
+
+    def solver(problem, *, settings, rng, deadline):
+        seen.append(problem.n)
+        return solve_discrimination(problem, settings, rng, deadline=deadline)
+
+    from afdmpc.controller import Controller
+
+    ctrl = Controller(scenario.bank, scenario.controller.replace(kind="discriminating"), solve_fn=solver)
+    afdmpc.simulate(scenario, controller=ctrl)
+    assert seen
