@@ -351,7 +351,8 @@ class SolverSettings:
         few steps where the refinement from the draws stops at a local minimum.
     warm_start
         ``"refined"``, when the caller passes a warm start (the controller: the last plan shifted
-        by one sample): refine it and try to certify the point reached as the global optimum by
+        by one sample): refine it (at most :data:`~afdmpc.solvers.warm_start.MAX_QPS` QPs) and try
+        to certify the point reached as the global optimum by
         a dual certificate of the relaxation (:mod:`~afdmpc.solvers.warm_start`); when that
         holds (the relaxation is tight there, within ``1e-9``), the relaxation is not solved.
         False: always solve the relaxation first.

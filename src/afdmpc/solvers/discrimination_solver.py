@@ -55,6 +55,7 @@ from .randomization import CLIP_TOL, LineData, checked_point, randomize, violati
 from .refine import Refiner, RefineStatus
 from .sdp import SDPData, SDPSolution, SDPStatus, relax, solve_sdp
 from .sdp_fast.generation import WorkingSetMemory
+from .warm_start import MAX_QPS as WARM_START_QPS
 from .warm_start import certified_start
 from .warm_start import warm_up as warm_up_warm_start
 
@@ -340,6 +341,7 @@ class _Solve:
         self.memory = memory
         self.warm_start = warm_start if settings.warm_start and settings.method is SolveMethod.REFINED else None
         self.line_data: LineData | None = None
+        self.refiner: Refiner | None = None  # the warm start's, reused by the refinement when unchanged
         self.s = settings
         self.rng = rng
         self.deadline = deadline  # the hard one: everything stops there
@@ -413,7 +415,8 @@ class _Solve:
         s, problem = self.s, self.problem
         try:
             self.line_data = LineData(problem)
-            refiner = Refiner(problem, max_iter=s.max_refine_iter, line_data=self.line_data)
+            refiner = Refiner(problem, max_iter=min(s.max_refine_iter, WARM_START_QPS), line_data=self.line_data)
+            self.refiner = refiner
             local = certified_start(problem, start, data, refiner, deadline=self.soft)
         except Exception as exc:  # noqa: BLE001 - numerical trouble must not raise: the relaxation follows
             self.info["warm_start"] = f"failed: {exc!r}"
@@ -519,7 +522,10 @@ class _Solve:
         # refinement
         refiner: Refiner | None = None
         if s.method is SolveMethod.REFINED and _relative_gap(objective, lower_bound) > _REFINE_GAP:
-            refiner = Refiner(problem, max_iter=s.max_refine_iter, line_data=line_data)
+            refiner = self.refiner
+            if refiner is None or refiner.rho != 0.0:  # (a proximal weight set by the warm start: afresh)
+                refiner = Refiner(problem, max_iter=s.max_refine_iter, line_data=line_data)
+            refiner.max_iter = s.max_refine_iter
             statuses: list[str] = []
             for k, start in enumerate(_distinct_starts(rand.points, s.n_starts)):
                 if k and self.soft is not None and time.perf_counter() > self.soft:

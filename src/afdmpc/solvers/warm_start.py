@@ -43,11 +43,14 @@ from .randomization import _kernel_data, checked_point
 from .refine import Refiner
 from .sdp import SDPData
 
-__all__ = ["CERTIFIED_GAP", "LocalCertificate", "certify_point", "certified_start"]
+__all__ = ["CERTIFIED_GAP", "MAX_QPS", "LocalCertificate", "certify_point", "certified_start"]
 
 #: A point within this relative gap of its certified bound is taken as the global optimum (the
 #: tolerance of the SDP solve, as the relaxed centre's test of :mod:`.discrimination_solver`).
 CERTIFIED_GAP = 1e-9
+#: QPs of the refinement from the warm start at most: a start that needs more is far from the
+#: optimum (on the example two QPs are the median, and a cap of 6 certifies as many steps as 50).
+MAX_QPS = 6
 #: A term is taken as active when it is within this (relative) of the smallest ...
 _TERM_ACTIVE = 1e-6
 #: ... and a bound when ``|a_j'u + b_j|`` is within this of 1.
