@@ -166,3 +166,42 @@ def test_an_injected_solver_keeps_its_signature():
     ctrl = Controller(scenario.bank, scenario.controller.replace(kind="discriminating"), solve_fn=solver)
     afdmpc.simulate(scenario, controller=ctrl)
     assert seen
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(2, 6), K=st.integers(1, 3), seed=st.integers(0, 2**31))
+def test_on_random_tight_problems_the_certified_point_is_the_sdp_optimum(n, K, seed):
+    """A strongly convex ``J`` and small terms: a tight relaxation whose optimum often lies on the
+    box.  The refined start is certified, and its value is Clarabel's SDP optimum."""
+    rng = np.random.default_rng(seed)
+    G = rng.standard_normal((n, n))
+    Q_J = G @ G.T + n * np.eye(n)
+    q_J = 3.0 * n * rng.standard_normal(n)
+    terms = []
+    for _ in range(K):
+        B = 0.05 * rng.standard_normal((n, n))
+        terms.append((B @ B.T, 0.1 * rng.standard_normal(n), float(rng.uniform(0.0, 1.0))))
+    problem = DiscriminationProblem(Q_J=Q_J, q_J=q_J, terms=terms, Q_c=np.eye(n), q_c=np.zeros(n))
+    data = relax(problem)
+    local = certified_start(problem, rng.uniform(-0.5, 0.5, n), data, Refiner(problem))
+    sdp = solve_sdp(data, "clarabel")
+    scale = max(1.0, abs(sdp.primal_objective))
+    if local.lower_bound is not None:
+        assert local.lower_bound <= sdp.primal_objective + 1e-7 * scale
+    assert local.certified, local.reason
+    assert problem.is_feasible(local.u, tol=1e-9)
+    assert abs(local.objective - sdp.primal_objective) <= 1e-6 * scale
+
+
+@pytest.mark.parametrize("name", ["quadruple-tank", "pitch-multifault"])
+def test_the_warm_start_certifies_steps_of_other_banks(name):
+    scenario = afdmpc.load_scenario(name).with_(steps=40)
+    steps: list = []
+    settings = scenario.controller.replace(kind="discriminating")
+    afdmpc.simulate(scenario, settings, seed=1, on_step=lambda k, r: steps.append(r))
+    solved = [r.discrimination for r in steps if r.discrimination is not None]
+    certified = [d for d in solved if d.info.get("warm_start") == "certified"]
+    assert certified
+    for d in certified:
+        assert d.status.value == "optimal" and d.lower_bound <= d.objective
+        assert d.objective - d.lower_bound <= CERTIFIED_GAP * max(1.0, abs(d.objective))
