@@ -71,7 +71,13 @@ from .settings import (
     VDForm,
     check_draws,
 )
-from .solvers.discrimination_solver import WorkingSetMemory, solve_discrimination, time_fallback, warm_up
+from .solvers.discrimination_solver import (
+    OPTIMALITY_GAP,
+    WorkingSetMemory,
+    solve_discrimination,
+    time_fallback,
+    warm_up,
+)
 from .solvers.problem import (
     DiscriminationProblem,
     DiscriminationResult,
@@ -81,7 +87,6 @@ from .solvers.problem import (
     verified_result,
 )
 from .solvers.qp import QPResult, QPStatus, TrackingQPSolver, solve_tracking_qp, verified_qp_result
-from .solvers.warm_start import CERTIFIED_GAP
 
 __all__ = ["Fallback", "StepResult", "StepTimings", "DiscriminationSolver", "TrackingQPSolver", "Controller"]
 
@@ -346,7 +351,7 @@ class Controller:
         self._fit_stale = False
         self._problem: DiscriminationProblem | None = None
         self._plan: np.ndarray | None = None
-        self._last_tight = True  # whether the last solve ended at its certified bound (see _nonconvex)
+        self._last_tight = True  # whether the last solve was optimal to its certified bound (see _nonconvex)
         self._sdp_memory.clear()
         if self.diagnoser is not None:
             self.diagnoser.reset()
@@ -651,7 +656,7 @@ class Controller:
                                         info=SolverInfo(deadline_hit="before the nonconvex solve"))
         try:
             if self._warm_starts:
-                # after a loose step the next is loose too, nearly always: no warm start then
+                # after a step left with an open gap the next one nearly always is too: no warm start then
                 start = self._shifted_plan() if self._last_tight else None
                 result = self._solve(problem, settings=self._solver_settings, rng=self._rng, deadline=deadline,
                                      warm_start=start)  # type: ignore[call-arg]
@@ -807,10 +812,10 @@ class Controller:
 
 
 def _tight(result: DiscriminationResult) -> bool:
-    """Whether a solve ended at its certified bound, to the tolerance of the certified warm start."""
+    """Whether a solve ended at its certified bound (to ``OPTIMALITY_GAP``: an optimal step)."""
     if result.u is None or result.lower_bound is None or not math.isfinite(result.objective):
         return False
-    return result.objective - result.lower_bound <= CERTIFIED_GAP * max(1.0, abs(result.objective))
+    return result.objective - result.lower_bound <= OPTIMALITY_GAP * max(1.0, abs(result.objective))
 
 
 def _default_rho_j(discriminator: Discriminator) -> float:
