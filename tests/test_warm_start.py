@@ -205,3 +205,41 @@ def test_the_warm_start_certifies_steps_of_other_banks(name):
     for d in certified:
         assert d.status.value == "optimal" and d.lower_bound <= d.objective
         assert d.objective - d.lower_bound <= CERTIFIED_GAP * max(1.0, abs(d.objective))
+
+
+def test_under_a_deadline_the_warm_start_is_skipped_when_its_last_time_does_not_fit(loop_problems, monkeypatch):
+    import time
+
+    from afdmpc.solvers import discrimination_solver as ds
+
+    problem, _result, plan = loop_problems[5]
+    key = (problem.n, len(problem.terms), problem.Q_c.shape[0])
+    monkeypatch.setitem(ds._WARM_START_COST, key, 10.0)  # the last warm starts "took" 10 s
+    r = solve_discrimination(problem, warm_start=_shifted(plan), deadline=time.perf_counter() + 5.0)
+    assert r.info["warm_start"].startswith("skipped")
+    assert ds._WARM_START_COST[key] < 10.0  # the estimate shrinks: tried again once it fits
+    assert r.u is not None and r.info.get("sdp_solver") == "fast"
+    # without a deadline the estimate does not matter
+    monkeypatch.setitem(ds._WARM_START_COST, key, 10.0)
+    r = solve_discrimination(problem, warm_start=_shifted(plan))
+    assert not r.info["warm_start"].startswith("skipped")
+
+
+def test_a_warm_start_past_its_deadline_certifies_nothing(loop_problems):
+    import time
+
+    problem, _result, plan = loop_problems[5]
+    local = certified_start(problem, _shifted(plan), relax(problem), Refiner(problem),
+                            deadline=time.perf_counter() - 1.0)
+    assert not local.certified and "deadline" in local.reason
+
+
+def test_only_a_suboptimal_step_stops_the_next_warm_start():
+    from afdmpc.controller import _tight
+    from afdmpc.solvers.problem import DiscriminationResult, SolveStatus
+
+    u = np.zeros(3)
+    assert not _tight(DiscriminationResult(u, 1.0, 0.5, SolveStatus.SUBOPTIMAL, "refined"))
+    assert _tight(DiscriminationResult(u, 1.0, 1.0 - 1e-8, SolveStatus.SUBOPTIMAL, "refined"))
+    for status in (SolveStatus.OPTIMAL, SolveStatus.TIME_LIMIT, SolveStatus.FAILED):
+        assert _tight(DiscriminationResult(None, float("nan"), None, status, "refined"))

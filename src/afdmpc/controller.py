@@ -812,7 +812,11 @@ class Controller:
 
 
 def _tight(result: DiscriminationResult) -> bool:
-    """Whether a solve ended at its certified bound (to ``OPTIMALITY_GAP``: an optimal step)."""
+    """False when a solve ran to its end with its certified gap still open (above
+    ``OPTIMALITY_GAP``: status ``suboptimal``); a solve cut by its deadline, or one that failed,
+    says nothing against the next warm start (under a tight budget it is the cheapest answer)."""
+    if result.status is not SolveStatus.SUBOPTIMAL:
+        return True
     if result.u is None or result.lower_bound is None or not math.isfinite(result.objective):
         return False
     return result.objective - result.lower_bound <= OPTIMALITY_GAP * max(1.0, abs(result.objective))

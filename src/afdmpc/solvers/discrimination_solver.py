@@ -94,17 +94,25 @@ _FALLBACK_COST_DECAY = 0.9
 _FALLBACK_COST_SIZE = 64
 
 
+#: The wall time (s) of the last warm starts per problem shape ``(n, K, J)`` (the envelope, as
+#: :data:`_FALLBACK_COST`): under a deadline a warm start is tried only when that much is left
+#: (its QPs and its certificate cannot be cut, and the relaxation would then have no time).
+_WARM_START_COST: dict[tuple[str, int], float] = {}
+
+
 def _relative_gap(objective: float, bound: float | None) -> float:
     if bound is None or not math.isfinite(objective):
         return math.inf
     return (objective - bound) / max(1.0, abs(objective))
 
 
-def _note_fallback_cost(key: tuple[str, int], seconds: float) -> None:
-    """Remember the wall time of a fallback solve (see :data:`_FALLBACK_COST`)."""
-    if key not in _FALLBACK_COST and len(_FALLBACK_COST) >= _FALLBACK_COST_SIZE:
-        _FALLBACK_COST.pop(next(iter(_FALLBACK_COST)))
-    _FALLBACK_COST[key] = max(seconds, _FALLBACK_COST_DECAY * _FALLBACK_COST.get(key, 0.0))
+def _note_fallback_cost(key: tuple[str, int], seconds: float, table: dict | None = None) -> None:
+    """Remember the wall time of a fallback solve (see :data:`_FALLBACK_COST`), or of a warm
+    start (``table``: :data:`_WARM_START_COST`), as the envelope of the times seen."""
+    table = _FALLBACK_COST if table is None else table
+    if key not in table and len(table) >= _FALLBACK_COST_SIZE:
+        table.pop(next(iter(table)))
+    table[key] = max(seconds, _FALLBACK_COST_DECAY * table.get(key, 0.0))
 
 
 def _fallback_of(s: SolverSettings) -> SDPSolver | None:
@@ -413,6 +421,17 @@ class _Solve:
         else None (``info["warm_start"]`` says why; the relaxation is then solved as without it)."""
         t0 = time.perf_counter()
         s, problem = self.s, self.problem
+        key: Any = (problem.n, len(problem.terms), problem.Q_c.shape[0])
+        expected = _WARM_START_COST.get(key)
+        left = None if self.deadline is None else self.deadline - t0
+        if left is not None and left <= 0.0:
+            self.info["warm_start"] = "skipped: the deadline has passed"
+            return None
+        if left is not None and expected is not None and left < expected:
+            _note_fallback_cost(key, 0.0, _WARM_START_COST)  # the estimate shrinks: tried again once it fits
+            self.info["warm_start"] = (f"skipped: {1e3 * left:.2f} ms left before the deadline, "
+                                       f"the last warm starts took {1e3 * expected:.2f} ms")
+            return None
         try:
             self.line_data = LineData(problem)
             refiner = Refiner(problem, max_iter=min(s.max_refine_iter, WARM_START_QPS), line_data=self.line_data)
@@ -422,7 +441,9 @@ class _Solve:
             self.info["warm_start"] = f"failed: {exc!r}"
             self.timings["warm_start"] = 1e3 * (time.perf_counter() - t0)
             return None
-        self.timings["warm_start"] = 1e3 * (time.perf_counter() - t0)
+        elapsed = time.perf_counter() - t0
+        _note_fallback_cost(key, elapsed, _WARM_START_COST)
+        self.timings["warm_start"] = 1e3 * elapsed
         if not local.certified or local.u is None:
             self.info["warm_start"] = local.reason
             return None

@@ -33,6 +33,7 @@ relaxation.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -388,6 +389,8 @@ def certified_start(problem: DiscriminationProblem, u_start: np.ndarray, data: S
     if not violation <= 1e-7:
         return _failed("the warm start is not feasible" if math.isfinite(violation) else "the warm start is not finite")
     result = refiner.run(start, deadline=deadline)
+    if deadline is not None and time.perf_counter() >= deadline:
+        return _failed("the deadline passed during the refinement")
     return certify_point(problem, result.u, data)
 
 
