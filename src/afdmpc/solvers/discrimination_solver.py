@@ -106,10 +106,9 @@ def _relative_gap(objective: float, bound: float | None) -> float:
     return (objective - bound) / max(1.0, abs(objective))
 
 
-def _note_fallback_cost(key: tuple[str, int], seconds: float, table: dict | None = None) -> None:
-    """Remember the wall time of a fallback solve (see :data:`_FALLBACK_COST`), or of a warm
-    start (``table``: :data:`_WARM_START_COST`), as the envelope of the times seen."""
-    table = _FALLBACK_COST if table is None else table
+def _note_cost(table: dict, key: Any, seconds: float) -> None:
+    """Remember a wall time in ``table`` (:data:`_FALLBACK_COST`, :data:`_WARM_START_COST`) as the
+    envelope of the times seen, each older one shrunk by :data:`_FALLBACK_COST_DECAY`."""
     if key not in table and len(table) >= _FALLBACK_COST_SIZE:
         table.pop(next(iter(table)))
     table[key] = max(seconds, _FALLBACK_COST_DECAY * table.get(key, 0.0))
@@ -140,7 +139,7 @@ def time_fallback(problem: DiscriminationProblem, settings: SolverSettings) -> N
     except Exception:  # noqa: BLE001 - a missing or failing backend: nothing to measure
         return
     _FALLBACK_COST.pop((fallback.value, data.size), None)  # a fresh measurement, not an envelope
-    _note_fallback_cost((fallback.value, data.size), seconds)
+    _note_cost(_FALLBACK_COST, (fallback.value, data.size), seconds)
 
 
 def _needs_fallback(sol: SDPSolution) -> bool:
@@ -428,7 +427,7 @@ class _Solve:
             self.info["warm_start"] = "skipped: the deadline has passed"
             return None
         if left is not None and expected is not None and left < expected:
-            _note_fallback_cost(key, 0.0, _WARM_START_COST)  # the estimate shrinks: tried again once it fits
+            _note_cost(_WARM_START_COST, key, 0.0)  # the estimate shrinks: tried again once it fits
             self.info["warm_start"] = (f"skipped: {1e3 * left:.2f} ms left before the deadline, "
                                        f"the last warm starts took {1e3 * expected:.2f} ms")
             return None
@@ -442,7 +441,7 @@ class _Solve:
             self.timings["warm_start"] = 1e3 * (time.perf_counter() - t0)
             return None
         elapsed = time.perf_counter() - t0
-        _note_fallback_cost(key, elapsed, _WARM_START_COST)
+        _note_cost(_WARM_START_COST, key, elapsed)
         self.timings["warm_start"] = 1e3 * elapsed
         if not local.certified or local.u is None:
             self.info["warm_start"] = local.reason
@@ -481,7 +480,7 @@ class _Solve:
         expected = _FALLBACK_COST.get(key)
         left = None if self.deadline is None else self.deadline - time.perf_counter()
         if left is not None and expected is not None and left < expected:
-            _note_fallback_cost(key, 0.0)  # the estimate shrinks: tried again once it fits
+            _note_cost(_FALLBACK_COST, key, 0.0)  # the estimate shrinks: tried again once it fits
             self.info["sdp_fallback_skipped"] = (
                 f"{1e3 * left:.2f} ms left before the deadline, the last {fallback.value} solve of "
                 f"this shape took {1e3 * expected:.2f} ms")
@@ -492,7 +491,7 @@ class _Solve:
         except SolverUnavailableError as exc:
             self.info["sdp_fallback_error"] = str(exc)
             return None
-        _note_fallback_cost(key, time.perf_counter() - t0)
+        _note_cost(_FALLBACK_COST, key, time.perf_counter() - t0)
         return second
 
     # -- rank one, Algorithm 1, refinement ------------------------------------------------------

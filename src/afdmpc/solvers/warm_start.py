@@ -41,7 +41,7 @@ from numba import njit
 
 from .problem import FEASIBILITY_TOL, DiscriminationProblem
 from .randomization import _kernel_data, checked_point
-from .refine import Refiner
+from .refine import Refiner, _quadratics
 from .sdp import SDPData
 
 __all__ = ["CERTIFIED_GAP", "MAX_QPS", "LocalCertificate", "certify_point", "certified_start"]
@@ -67,31 +67,16 @@ _SIGN_TOL = 1e-9
 @njit(cache=True)
 def _active_sets(u, Q_c, q_c, M, m, z, term_tol, bound_tol):
     """The terms within ``term_tol`` (relative) of the smallest at ``u``, the bounds met to
-    ``bound_tol`` and their sides: ``(terms, bounds, signs)``."""
+    ``bound_tol`` and their sides, and the smallest term: ``(terms, bounds, signs, lowest)``."""
     K, n = m.shape
     values = np.empty(K)
-    lowest = np.inf
-    for k in range(K):
-        acc = z[k]
-        for i in range(n):
-            row = 2.0 * m[k, i]
-            for j in range(n):
-                row += M[k, i, j] * u[j]
-            acc += u[i] * row
-        values[k] = acc
-        lowest = min(lowest, acc)
-    cut = lowest + term_tol * (1.0 + abs(lowest))
-    terms = np.flatnonzero(values <= cut)
-    J = q_c.shape[0]
-    rows = np.empty(J)
-    for j in range(J):
-        acc = q_c[j]
-        for i in range(n):
-            acc += Q_c[j, i] * u[i]
-        rows[j] = acc
+    _quadratics(u, M, m, z, values, np.empty((K, n)))
+    lowest = np.min(values) if K else 0.0
+    terms = np.flatnonzero(values <= lowest + term_tol * (1.0 + abs(lowest)))
+    rows = Q_c @ u + q_c
     bounds = np.flatnonzero(np.abs(rows) >= 1.0 - bound_tol)
     signs = np.sign(rows[bounds])
-    return terms, bounds, signs
+    return terms, bounds, signs, lowest
 
 
 @njit(cache=True)
@@ -199,8 +184,9 @@ def _basic_solution(A_in, b_in):
 
 
 @njit(cache=True)
-def _polish(u0, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps):
-    """Gauss-Newton on the KKT system of the active sets from ``u0`` (multipliers from the
+def _polish(u0, s0, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps):
+    """Gauss-Newton on the KKT system of the active sets from ``u0`` and the smallest term ``s0``
+    there (multipliers from the
     least-squares fit of stationarity at ``u0``), each step a basic least-squares solution
     (:func:`_basic_solution`: a degenerate vertex, with more active rows than unknowns, is the
     usual case of a saturated plan).  Returns ``(ok, u, mu, kappa, s)``; ``ok`` is False when a
@@ -214,18 +200,7 @@ def _polish(u0, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps):
     # the multipliers that fit stationarity (and sum mu = 1) best at u0
     mu = np.zeros(nA)
     kappa = np.zeros(nB)
-    s = np.inf
-    for a in range(nA):
-        k = terms[a]
-        value = z[k]
-        for i in range(n):
-            row = m[k, i]
-            for j in range(n):
-                row += M[k, i, j] * u[j]
-            value += u[i] * (row + m[k, i])
-        s = min(s, value)
-    if nA == 0:
-        s = 0.0
+    s = s0 if nA else 0.0
     _kkt_residual(u, mu, kappa, s, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, r, G)
     fit = np.zeros((n + 1, nA + nB))
     rhs = np.zeros(n + 1)
@@ -350,8 +325,9 @@ def certify_point(problem: DiscriminationProblem, u: np.ndarray, data: SDPData) 
         return _failed("no terms")
     (Q_J, q_J, M, m, z), (Q_c, q_c, _R, _r, _s) = _kernel_data(problem)
     point = np.array(u, dtype=float, order="C")
-    terms, bounds, signs = _active_sets(point, Q_c, q_c, M, m, z, _TERM_ACTIVE, _BOUND_ACTIVE)
-    ok, polished, mu, kappa, _s = _polish(point, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, _POLISH_STEPS)
+    terms, bounds, signs, lowest = _active_sets(point, Q_c, q_c, M, m, z, _TERM_ACTIVE, _BOUND_ACTIVE)
+    ok, polished, mu, kappa, _s = _polish(point, lowest, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs,
+                                          _POLISH_STEPS)
     if not ok:
         return _failed("the KKT polish diverged")
     largest = 1.0 + max(float(np.max(np.abs(mu), initial=0.0)), float(np.max(np.abs(kappa), initial=0.0)))
