@@ -9,6 +9,8 @@ import time
 import numpy as np
 import pytest
 from factories import concave_problem
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from afdmpc.errors import ProblemError, SettingsError
 from afdmpc.solvers.branch_bound import BranchBoundSettings, branch_and_bound
@@ -33,6 +35,39 @@ def test_box_of_reads_the_single_variable_rows():
                                     q_c=np.zeros(1))
     assert box_of(coupled) is None
 
+
+
+def _box_by_numpy(Q_c, q_c):
+    """The box of the single-variable rows, written the obvious way (the reference)."""
+    n = Q_c.shape[1]
+    lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+    for a_row, b in zip(Q_c, q_c, strict=True):
+        cols = np.flatnonzero(a_row)
+        if cols.size == 1:
+            ends = sorted(((-1.0 - b) / a_row[cols[0]], (1.0 - b) / a_row[cols[0]]))
+            lo[cols[0]], hi[cols[0]] = max(lo[cols[0]], ends[0]), min(hi[cols[0]], ends[1])
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
+        return None
+    return lo, hi
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 12), st.integers(0, 2**32 - 1))
+def test_box_of_matches_the_rows_bit_for_bit(n, rows, seed):
+    """Rate rows (two nonzeros) are skipped; several rows on one variable intersect; a variable
+    without a single-variable row, or an empty interval, gives None."""
+    rng = np.random.default_rng(seed)
+    Q_c = rng.standard_normal((rows, n)) * (rng.random((rows, n)) < 0.4)
+    Q_c[rng.random(rows) < 0.5] = 0.0
+    for i in rng.integers(0, rows, size=rows // 2):  # single-variable rows, some of either sign
+        Q_c[i] = 0.0
+        Q_c[i, rng.integers(n)] = rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 3.0)
+    q_c = rng.uniform(-2.0, 2.0, rows)
+    problem = DiscriminationProblem(Q_J=np.eye(n), q_J=np.zeros(n), terms=[], Q_c=Q_c, q_c=q_c)
+    expected, got = _box_by_numpy(Q_c, q_c), box_of(problem)
+    assert (got is None) == (expected is None)
+    if got is not None:
+        assert np.array_equal(got[0], expected[0]) and np.array_equal(got[1], expected[1])
 
 def switches(row, m):
     signs = row.reshape(-1, m)

@@ -100,21 +100,36 @@ def box_of(problem: DiscriminationProblem) -> tuple[np.ndarray, np.ndarray] | No
     q_c = np.asarray(problem.q_c, dtype=float)
     if not n or not Q_c.shape[0]:
         return None
-    nonzero = Q_c != 0.0
-    rows = np.flatnonzero(nonzero.sum(axis=1) == 1)
-    if not rows.size:
-        return None
-    cols = np.argmax(nonzero[rows], axis=1)
-    a = Q_c[rows, cols]
-    first = (-1.0 - q_c[rows]) / a
-    second = (1.0 - q_c[rows]) / a
     lo = np.full(n, -np.inf)
     hi = np.full(n, np.inf)
-    np.maximum.at(lo, cols, np.minimum(first, second))
-    np.minimum.at(hi, cols, np.maximum(first, second))
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo <= hi)):
+    if not _box_rows(np.ascontiguousarray(Q_c), np.ascontiguousarray(q_c), lo, hi):
         return None
     return lo, hi
+
+
+@njit(cache=True)
+def _box_rows(Q_c, q_c, lo, hi):
+    """Tighten ``lo, hi`` by every row of ``|Q_c u + q_c| <= 1`` with a single nonzero; whether
+    every variable got a finite, non-empty interval (exact: only divisions, minima and maxima)."""
+    rows, n = Q_c.shape
+    for i in range(rows):
+        col = -1
+        count = 0
+        for j in range(n):
+            if Q_c[i, j] != 0.0:
+                count += 1
+                col = j
+        if count != 1:
+            continue
+        a = Q_c[i, col]
+        first = (-1.0 - q_c[i]) / a
+        second = (1.0 - q_c[i]) / a
+        lo[col] = max(lo[col], min(first, second))
+        hi[col] = min(hi[col], max(first, second))
+    for j in range(n):
+        if not (abs(lo[j]) < np.inf and abs(hi[j]) < np.inf and lo[j] <= hi[j]):
+            return False
+    return True
 
 
 @lru_cache(maxsize=16)
