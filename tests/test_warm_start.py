@@ -104,11 +104,17 @@ def test_the_solver_returns_the_certified_start_and_advances_the_generator_as_th
 def test_without_a_certificate_the_relaxation_path_runs_as_without_a_warm_start():
     problem = concave_problem(n=5, seed=1)  # a loose relaxation: no certificate
     infeasible = np.full(problem.n, 50.0)
-    for start in (infeasible, np.full(problem.n, np.nan), np.zeros(problem.n)):
+    b = solve_discrimination(problem, seed=3)
+    for start in (infeasible, np.full(problem.n, np.nan)):
         a = solve_discrimination(problem, seed=3, warm_start=start)
-        b = solve_discrimination(problem, seed=3)
         assert a.info["warm_start"] != "certified"
         assert np.array_equal(a.u, b.u) and a.objective == b.objective and a.lower_bound == b.lower_bound
+    # a feasible start that is not certified: the local optimum it reached is one more start of the
+    # refinement, so the point is never worse, and the relaxation is the same
+    a = solve_discrimination(problem, seed=3, warm_start=np.zeros(problem.n))
+    assert a.info["warm_start"] != "certified"
+    assert a.objective <= b.objective + 1e-12 * (1.0 + abs(b.objective)) and a.lower_bound == b.lower_bound
+    assert a.info["refine_starts"] in (b.info["refine_starts"], b.info["refine_starts"] + 1)
     off = solve_discrimination(problem, SolverSettings(warm_start=False), seed=3, warm_start=np.zeros(problem.n))
     assert off.info.get("warm_start") is None
     sdr = solve_discrimination(problem, method="sdr", seed=3, warm_start=np.zeros(problem.n))
@@ -243,3 +249,70 @@ def test_only_a_suboptimal_step_stops_the_next_warm_start():
     assert _tight(DiscriminationResult(u, 1.0, 1.0 - 1e-8, SolveStatus.SUBOPTIMAL, "refined"))
     for status in (SolveStatus.OPTIMAL, SolveStatus.TIME_LIMIT, SolveStatus.FAILED):
         assert _tight(DiscriminationResult(None, float("nan"), None, status, "refined"))
+
+
+@pytest.fixture(scope="module")
+def loose_problems():
+    """Problems of the example's closed loop whose certified gap stayed open (relaxation path)."""
+    scenario = afdmpc.load_scenario("pitch-fault").with_(steps=110)
+    settings = scenario.controller.replace(kind="discriminating", warm_start=False)
+    steps = []
+    afdmpc.simulate(scenario, settings, noise_sigma=0.005, seed=2, on_step=lambda k, r: steps.append(r))
+    return [(steps[k].problem, steps[k].discrimination, steps[k - 1].plan) for k in range(1, len(steps))
+            if steps[k].problem is not None and steps[k].discrimination.relative_gap is not None
+            and steps[k].discrimination.relative_gap > 1e-4]
+
+
+def test_an_expected_gap_loosens_the_relaxation_and_its_bound_stays_valid(loose_problems):
+    loose = loose_problems
+    assert len(loose) >= 3
+    for problem, _result, plan in loose[:6]:
+        default = solve_discrimination(problem, seed=1)
+        hinted = solve_discrimination(problem, seed=1, expected_gap=default.relative_gap)
+        assert hinted.info["sdp_tol"] == pytest.approx(min(1e-5, 1e-3 * default.relative_gap))
+        assert hinted.info["sdp_iterations"] <= default.info["sdp_iterations"]
+        clarabel = solve_sdp(relax(problem), "clarabel")
+        assert hinted.lower_bound <= clarabel.primal_objective * relax(problem).objective_scale + 1e-7 * (
+            1.0 + abs(hinted.objective))  # a valid bound ...
+        assert hinted.lower_bound >= default.lower_bound - 1e-4 * (1.0 + abs(default.objective))  # ... as good
+        assert hinted.relative_gap <= default.relative_gap + 1e-4
+        # with a warm start: one more start of the refinement, never worse, the same relaxation
+        seeded = solve_discrimination(problem, seed=1, expected_gap=default.relative_gap, warm_start=_shifted(plan))
+        assert seeded.info.get("warm_start") is None  # no certificate is tried where a gap is expected
+        assert seeded.objective <= hinted.objective + 1e-12 * (1.0 + abs(hinted.objective))  # (rounding)
+        assert seeded.lower_bound == hinted.lower_bound
+
+
+def test_a_small_or_no_expected_gap_changes_nothing(loose_problems):
+    problem = loose_problems[0][0]
+    base = solve_discrimination(problem, seed=2)
+    for gap in (None, 0.0, 1e-7, 1e-6):
+        r = solve_discrimination(problem, seed=2, expected_gap=gap)
+        assert r.info.get("sdp_tol") is None
+        assert np.array_equal(r.u, base.u) and r.objective == base.objective and r.lower_bound == base.lower_bound
+    assert solve_discrimination(problem, SolverSettings(warm_start=False), expected_gap=0.5).info.get("sdp_tol") is None
+    for options in ({"method": "sdr"}, {"sdp_solver": "clarabel"}):
+        assert solve_discrimination(problem, seed=2, expected_gap=0.5, **options).info.get("sdp_tol") is None
+
+
+@pytest.mark.parametrize("bad", [-1e-3, float("nan"), "0.1", [0.1], True])
+def test_a_malformed_expected_gap_is_one_settings_error(bad):
+    with pytest.raises(SettingsError, match="expected_gap"):
+        solve_discrimination(concave_problem(n=4, seed=0), expected_gap=bad)
+
+
+def test_the_controller_hints_the_gap_only_after_a_suboptimal_step():
+    scenario = afdmpc.load_scenario("pitch-fault").with_(steps=120)
+    steps: list = []
+    settings = scenario.controller.replace(kind="discriminating")
+    afdmpc.simulate(scenario, settings, noise_sigma=0.005, seed=4, on_step=lambda k, r: steps.append(r))
+    hinted = 0
+    for before, now in zip(steps[:-1], steps[1:], strict=True):
+        if now.discrimination is None or before.discrimination is None:
+            continue
+        tol = now.discrimination.info.get("sdp_tol")
+        if before.discrimination.status == "suboptimal" and before.discrimination.relative_gap > 1e-6:
+            hinted += tol is not None
+        else:
+            assert tol is None
+    assert hinted >= 5

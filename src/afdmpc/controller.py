@@ -352,6 +352,7 @@ class Controller:
         self._problem: DiscriminationProblem | None = None
         self._plan: np.ndarray | None = None
         self._last_tight = True  # whether the last solve was optimal to its certified bound (see _nonconvex)
+        self._last_gap: float | None = None  # its certified relative gap
         self._sdp_memory.clear()
         if self.diagnoser is not None:
             self.diagnoser.reset()
@@ -656,11 +657,16 @@ class Controller:
                                         info=SolverInfo(deadline_hit="before the nonconvex solve"))
         try:
             if self._warm_starts:
-                # after a step left with an open gap the next one nearly always is too: no warm start then
-                start = self._shifted_plan() if self._last_tight else None
+                # after a step left with an open gap the next one nearly always is too, and with about
+                # that gap: the relaxation then needs no more accuracy than a share of it, and the
+                # shifted plan is a start of the refinement instead of a candidate for a certificate
+                start = self._shifted_plan()
+                expected = None if self._last_tight else self._last_gap if self._last_gap is not None else 0.0
                 result = self._solve(problem, settings=self._solver_settings, rng=self._rng, deadline=deadline,
-                                     warm_start=start)  # type: ignore[call-arg]
+                                     warm_start=start, expected_gap=expected)  # type: ignore[call-arg]
                 self._last_tight = _tight(result)
+                gap = result.relative_gap
+                self._last_gap = gap if gap is not None and 0.0 < gap < math.inf else None
                 return result
             return self._solve(problem, settings=self._solver_settings, rng=self._rng, deadline=deadline)
         except _PASS_THROUGH:

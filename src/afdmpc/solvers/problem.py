@@ -373,6 +373,7 @@ class SolverInfo(FieldMapping):
     sdp_solver: str | None = None
     sdp_status: str | None = None
     sdp_iterations: int | None = None
+    sdp_tol: float | None = None
     sdp_message: str | None = None
     sdp_first_status: str | None = None
     sdp_first_message: str | None = None
