@@ -480,3 +480,23 @@ def test_bad_arguments_give_a_model_error_naming_the_argument(build, field):
 def test_a_single_model_is_a_bank_of_one():
     bank = ModelBank.from_models(pitch_actuator(0.6, 11.11, TS, name="only"))
     assert bank.names == ("only",)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(0.01, 2.0), st.floats(0.1, 300.0), st.floats(1e-4, 0.2), st.integers(0, 2**32 - 1))
+def test_the_family_exponential_is_scipys_bit_for_bit(zeta, omega, Ts, seed):
+    """The pitch family's exponential skips SciPy's wrapper, not its kernels: the augmented 3 x 3
+    matrix (with and without squarings) and a 9 x 9 block matrix of the derivative path."""
+    import scipy.linalg
+
+    from afdmpc.models import _EXPM_KERNELS, _generic_expm
+
+    assert _EXPM_KERNELS is not None  # this SciPy has the kernels (else expm itself runs)
+    X = np.zeros((3, 3))
+    X[0, 1], X[1, 0], X[1, 1], X[1, 2] = Ts, -omega**2 * Ts, -2.0 * zeta * omega * Ts, omega**2 * Ts
+    assert np.array_equal(_generic_expm(X), scipy.linalg.expm(X))
+    block = np.kron(np.eye(3), X)
+    block[:3, 3:] = np.random.default_rng(seed).standard_normal((3, 6)) * omega * Ts
+    assert np.array_equal(_generic_expm(block), scipy.linalg.expm(block))
+    triangular = np.triu(X) + np.eye(3)  # not the generic case: SciPy's own path
+    assert np.array_equal(_generic_expm(triangular), scipy.linalg.expm(triangular))

@@ -1608,13 +1608,56 @@ def _quiet_expm(X: NDArray[np.float64], norm: float) -> NDArray[np.float64] | No
     ``norm`` bounds the entries of ``X`` (inf or nan when ``X`` is not finite).
     """
     if norm < 32.0:  # far from overflow: no warning can arise (and np.errstate is costly)
-        exponential = scipy.linalg.expm(X)
+        exponential = _generic_expm(X)
     elif math.isfinite(norm):
         with np.errstate(all="ignore"):
             exponential = scipy.linalg.expm(X)
     else:
         return None
     return exponential if np.isfinite(exponential).all() else None
+
+
+def _scipy_expm_kernels() -> tuple[Callable[..., Any], Callable[..., Any]] | None:
+    """SciPy's own kernels of ``expm`` (the Pade degree and scaling, the Pade step), or None when
+    this SciPy does not have them as :func:`_generic_expm` calls them (it then calls ``expm``)."""
+    try:
+        from scipy.linalg._matfuncs_expm import pade_UV_calc, pick_pade_structure
+    except ImportError:
+        return None
+    X = np.array([[0.0, 0.01, 0.0], [-1.2, -0.13, 1.2], [0.0, 0.0, 0.0]])  # a pitch actuator's X
+    for scale in (1.0, 40.0):  # without and with squarings
+        if not np.array_equal(_expm_by(X * scale, pick_pade_structure, pade_UV_calc), scipy.linalg.expm(X * scale)):
+            return None
+    return pick_pade_structure, pade_UV_calc
+
+
+def _expm_by(X: NDArray[np.float64], pick: Callable[..., Any], pade: Callable[..., Any]) -> NDArray[np.float64] | None:
+    """SciPy's ``expm`` of a square float matrix that is neither diagonal nor triangular, without
+    its wrapper: the same kernels and squarings, so the same result bit for bit (None on a kernel error)."""
+    n = X.shape[0]
+    work = np.empty((5, n, n))
+    work[0] = X
+    m, squarings = pick(work)
+    if m < 0 or pade(work, m) != 0:
+        return None
+    exponential = work[0]
+    for _ in range(squarings):
+        exponential = exponential @ exponential
+    return exponential
+
+
+_EXPM_KERNELS = _scipy_expm_kernels()
+
+
+def _generic_expm(X: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``scipy.linalg.expm(X)`` bit for bit, for the augmented matrix of a pitch actuator (its
+    (0, 1) and (1, 0) entries are nonzero: neither triangular nor diagonal), at a fifth of the
+    cost (SciPy's wrapper, its bandwidth test among it, costs four times its kernels at 3 x 3)."""
+    if _EXPM_KERNELS is not None and X[0, 1] != 0.0 and X[1, 0] != 0.0:
+        exponential = _expm_by(X, *_EXPM_KERNELS)
+        if exponential is not None:
+            return exponential
+    return scipy.linalg.expm(X)
 
 
 class _PitchBuilder(functools.partial):
