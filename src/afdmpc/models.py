@@ -1626,7 +1626,8 @@ def _scipy_expm_kernels() -> tuple[Callable[..., Any], Callable[..., Any]] | Non
         return None
     X = np.array([[0.0, 0.01, 0.0], [-1.2, -0.13, 1.2], [0.0, 0.0, 0.0]])  # a pitch actuator's X
     for scale in (1.0, 40.0):  # without and with squarings
-        if not np.array_equal(_expm_by(X * scale, pick_pade_structure, pade_UV_calc), scipy.linalg.expm(X * scale)):
+        ours = _expm_by(X * scale, pick_pade_structure, pade_UV_calc)
+        if ours is None or not np.array_equal(ours, scipy.linalg.expm(X * scale)):
             return None
     return pick_pade_structure, pade_UV_calc
 
