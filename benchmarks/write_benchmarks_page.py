@@ -67,6 +67,9 @@ def _commands(quick: bool, bench_json: Path) -> list[tuple[str, list[str]]]:
          [py, "benchmarks/scaling.py", "--episodes", "1"] + ([] if quick else ["--large"])),
         ("Steps under a budget: the step times and the overrun of the deadline",
          [py, "benchmarks/deadline.py", "--steps", "150" if quick else "300"]),
+        ("The controller's own solves in the loop: the open steps against a branch and bound",
+         [py, "benchmarks/loop_quality.py", "--scenario", "pitch-fault", "pitch-fault-mismatch", "pitch-multifault",
+          "--steps", "150" if quick else "300", "--reference-ms", "100" if quick else "300"]),
     ]
 
 

@@ -354,8 +354,11 @@ class SolverSettings:
         by one sample): refine it (at most :data:`~afdmpc.solvers.warm_start.MAX_QPS` QPs) and try
         to certify the point reached as the global optimum by
         a dual certificate of the relaxation (:mod:`~afdmpc.solvers.warm_start`); when that
-        holds (the relaxation is tight there, within ``1e-9``), the relaxation is not solved.
-        False: always solve the relaxation first.
+        holds (the relaxation is tight there, within ``1e-9``), the relaxation is not solved;
+        else the point reached is one more start of the refinement.  With an ``expected_gap``
+        (:func:`~afdmpc.solvers.discrimination_solver.solve_discrimination`) no certificate is
+        tried: the relaxation is solved to a share of that gap, the warm start is one more
+        refinement start.  False: always solve the relaxation first, to ``1e-9``.
     global_time_limit_s
         ``"global"`` without a budget: SCIP's time limit.
     """
@@ -553,8 +556,9 @@ class ControllerSettings:
     warm_start
         ``"refined"``: start each step from the last plan shifted by one sample, and skip the
         relaxation when the local optimum reached from there is certified global by the
-        relaxation's dual (:attr:`SolverSettings.warm_start`); False: solve the relaxation at
-        every step.
+        relaxation's dual (:attr:`SolverSettings.warm_start`); after a step left with an open
+        gap, solve the relaxation to a thousandth of that gap and refine from the shifted plan
+        too.  False: solve the relaxation at every step, each step independent of the last.
     u_prev
         ``u(-1)``.
     prior_mode
