@@ -17,6 +17,8 @@ remembered: ``reference step = fast step - fast solve + reference solve``.
 
 Agreement: the relative difference of the SDP values (fast certified bound against CVXPY's
 optimum) and the share of steps where the fast objective is no worse than the reference's.
+Steps that follow a loose one have their relaxation solved to a share of the expected gap
+(``info["sdp_tol"]``, at most ``1e-5``): their difference is reported apart, below the table.
 """
 
 from __future__ import annotations
@@ -154,7 +156,7 @@ def bench_case(case: BenchCase, episodes: int = 3, reference_steps: int = 60, se
     n_ref = min(reference_steps, len(last_episode))
     idx: Any = np.unique(np.linspace(0, len(last_episode) - 1, n_ref).astype(int)) if n_ref > 0 else []
     rng = np.random.default_rng(seed)
-    ref_step, sdp_rel, not_worse = [], [], []
+    ref_step, sdp_rel, sdp_rel_loosened, not_worse = [], [], [], []
     for i in idx:
         problem, res, _, _ = last_episode[i]
         t0 = time.perf_counter()
@@ -163,7 +165,10 @@ def bench_case(case: BenchCase, episodes: int = 3, reference_steps: int = 60, se
         ref_ms = 1e3 * (time.perf_counter() - t0)
         ref_step.append(fast_step_last[i] - fast_solve[i] + ref_ms)
         if res.lower_bound is not None and np.isfinite(value):
-            sdp_rel.append(abs(res.lower_bound - value) / max(1.0, abs(value)))
+            # a relaxation solved to a share of the gap expected after a loose step (info["sdp_tol"])
+            # differs by that tolerance: kept apart from the agreement at the default tolerance
+            loosened = res.info.get("sdp_tol") is not None
+            (sdp_rel_loosened if loosened else sdp_rel).append(abs(res.lower_bound - value) / max(1.0, abs(value)))
         ref_obj = getattr(ref, "objective", np.nan)
         if res.u is not None and np.isfinite(ref_obj):
             not_worse.append(res.objective <= ref_obj + 1e-7 * (1 + abs(ref_obj)))
@@ -179,6 +184,8 @@ def bench_case(case: BenchCase, episodes: int = 3, reference_steps: int = 60, se
         "reference_max_ms": float(np.max(ref_step)) if ref_step else math.nan,
         "speedup_median": ref_med / fast_med if fast_med > 0 else float("nan"),
         "sdp_max_rel_diff": float(np.max(sdp_rel)) if sdp_rel else float("nan"),
+        "sdp_loosened_steps": len(sdp_rel_loosened),
+        "sdp_max_rel_diff_loosened": float(np.max(sdp_rel_loosened)) if sdp_rel_loosened else float("nan"),
         "share_objective_not_worse": float(np.mean(not_worse)) if not_worse else float("nan"),
     }
 
@@ -368,7 +375,13 @@ def run_bench(json_path: str | None = None, repeats: int | None = None, quick: b
                 step_ms.extend(time_case(case, steps, seed=e))
             emit(_row(case.name, step_ms))
     out("(times in ms per control step, all runs of a case pooled; ratio = reference median / fast median; "
-        "the reference path is CVXPY + Clarabel and a per-draw loop)", flush=True)
+        "the reference path is CVXPY + Clarabel and a per-draw loop; SDP rel diff: the fast bound against "
+        "CVXPY's optimum on the compared steps solved to the default tolerance)", flush=True)
+    for r in rows:
+        if r.get("sdp_loosened_steps"):
+            out(f"({r['case']}: {r['sdp_loosened_steps']} compared steps followed a loose one and had their "
+                f"relaxation solved to a share of its gap: bound within {r['sdp_max_rel_diff_loosened']:.1e} of "
+                "CVXPY's optimum)", flush=True)
     if json_path:
         from .io import atomic_write_text
 
