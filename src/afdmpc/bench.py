@@ -156,7 +156,10 @@ def bench_case(case: BenchCase, episodes: int = 3, reference_steps: int = 60, se
     n_ref = min(reference_steps, len(last_episode))
     idx: Any = np.unique(np.linspace(0, len(last_episode) - 1, n_ref).astype(int)) if n_ref > 0 else []
     rng = np.random.default_rng(seed)
-    ref_step, sdp_rel, sdp_rel_loosened, not_worse = [], [], [], []
+    ref_step: list[float] = []
+    sdp_rel: list[float] = []
+    sdp_rel_loosened: list[float] = []
+    not_worse: list[bool] = []
     for i in idx:
         problem, res, _, _ = last_episode[i]
         t0 = time.perf_counter()
