@@ -276,10 +276,13 @@ def test_an_expected_gap_loosens_the_relaxation_and_its_bound_stays_valid(loose_
             1.0 + abs(hinted.objective))  # a valid bound ...
         assert hinted.lower_bound >= default.lower_bound - 1e-4 * (1.0 + abs(default.objective))  # ... as good
         assert hinted.relative_gap <= default.relative_gap + 1e-4
-        # with a warm start: one more start of the refinement, never worse, the same relaxation
+        # with a warm start: a start of the refinement in place of the last distinct draw, the same
+        # relaxation, never worse than the paper's method (the best draw)
         seeded = solve_discrimination(problem, seed=1, expected_gap=default.relative_gap, warm_start=_shifted(plan))
         assert seeded.info.get("warm_start") is None  # no certificate is tried where a gap is expected
-        assert seeded.objective <= hinted.objective + 1e-12 * (1.0 + abs(hinted.objective))  # (rounding)
+        assert seeded.info["refine_starts"] <= hinted.info["refine_starts"]
+        best_draw = seeded.info["sdr_objective"]  # Algorithm 1's point of the same call
+        assert seeded.objective <= best_draw + 1e-12 * (1.0 + abs(best_draw))  # (rounding)
         assert seeded.lower_bound == hinted.lower_bound
 
 

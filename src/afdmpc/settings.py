@@ -357,8 +357,8 @@ class SolverSettings:
         holds (the relaxation is tight there, within ``1e-9``), the relaxation is not solved;
         else the point reached is one more start of the refinement.  With an ``expected_gap``
         (:func:`~afdmpc.solvers.discrimination_solver.solve_discrimination`) no certificate is
-        tried: the relaxation is solved to a share of that gap, the warm start is one more
-        refinement start.  False: always solve the relaxation first, to ``1e-9``.
+        tried: the relaxation is solved to a share of that gap, the warm start is a refinement
+        start in place of the last distinct draw.  False: always solve the relaxation first, to ``1e-9``.
     global_time_limit_s
         ``"global"`` without a budget: SCIP's time limit.
     """

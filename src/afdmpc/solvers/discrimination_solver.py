@@ -296,9 +296,9 @@ def solve_discrimination(problem: DiscriminationProblem, settings: SolverSetting
         ``1e-9``, at most :data:`LOOSE_TOL_MAX`) instead of ``1e-9``: a bound that is 1 % below
         the point gains nothing from its last four interior-point iterations.  The bound stays
         certified (the dual point reached is checked); ``info["sdp_tol"]`` gives the tolerance
-        when it was loosened.  A ``warm_start`` is then not tried for a certificate: it is one
-        more start of the refinement, after the distinct draws (so the point is never worse
-        than without it).
+        when it was loosened.  A ``warm_start`` is then not tried for a certificate: it is a
+        start of the refinement in place of the last of the ``n_starts`` distinct draws (the
+        best draw is refined still, so the point is never worse than the paper's method's).
     **overrides
         Fields of :class:`~afdmpc.settings.SolverSettings` that replace those of ``settings``:
         ``solve_discrimination(problem, method="refined", n_draws=50, seed=0)``.
@@ -384,7 +384,8 @@ class _Solve:
         self.sdp_tol = sdp_tol  # the relaxation's tolerance when loosened (see _relaxation_tolerance)
         self.warm_start = warm_start if settings.warm_start and settings.method is SolveMethod.REFINED else None
         # a gap is expected to stay open: the warm start is no candidate for a certificate, only a
-        # start of the refinement (after the distinct draws); so is the point a failed certificate reached
+        # start of the refinement; so is the point a failed certificate reached
+        self.loose = loose
         self.seed = self.warm_start if loose else None
         if loose:
             self.warm_start = None
@@ -594,8 +595,11 @@ class _Solve:
             refiner.max_iter = s.max_refine_iter
             statuses: list[str] = []
             starts = _distinct_starts(rand.points, s.n_starts)
-            if self.seed is not None and s.n_starts:  # one more start: never worse than without it
-                starts.append(self.seed)
+            if self.seed is not None and s.n_starts:
+                # after a loose step the seed (the shifted plan) takes the place of the last distinct
+                # draw (the same quality in the loop, a sixth fewer QPs); after a failed certificate
+                # its local optimum is one more start (never worse than without the warm start)
+                starts = (starts[:max(1, s.n_starts - 1)] if self.loose else starts) + [self.seed]
             for k, start in enumerate(starts):
                 if k and self.soft is not None and time.perf_counter() > self.soft:
                     stopped = True
