@@ -19,15 +19,21 @@ from afdmpc.solvers.sdp import relax, solve_sdp
 from afdmpc.solvers.warm_start import CERTIFIED_GAP, _basic_solution, certified_start, certify_point
 
 
+def _loop(steps: int) -> list:
+    """``(problem, the solver's result, the last plan)`` of each step of a closed loop of the
+    paper's example on the relaxation path (no warm start)."""
+    scenario = afdmpc.load_scenario("pitch-fault").with_(steps=steps)
+    settings = scenario.controller.replace(kind="discriminating", warm_start=False)
+    seen = []
+    afdmpc.simulate(scenario, settings, noise_sigma=0.005, seed=2, on_step=lambda k, r: seen.append(r))
+    return [(seen[k].problem, seen[k].discrimination, seen[k - 1].plan) for k in range(1, len(seen))
+            if seen[k].problem is not None]
+
+
 @pytest.fixture(scope="module")
 def loop_problems():
     """The problems and plans of a closed loop of the paper's example (relaxation path)."""
-    scenario = afdmpc.load_scenario("pitch-fault").with_(steps=40)
-    settings = scenario.controller.replace(kind="discriminating", warm_start=False)
-    steps = []
-    afdmpc.simulate(scenario, settings, noise_sigma=0.005, seed=2, on_step=lambda k, r: steps.append(r))
-    return [(steps[k].problem, steps[k].discrimination, steps[k - 1].plan) for k in range(1, len(steps))
-            if steps[k].problem is not None]
+    return _loop(40)
 
 
 def _shifted(plan: np.ndarray) -> np.ndarray:
@@ -254,13 +260,7 @@ def test_only_a_suboptimal_step_stops_the_next_warm_start():
 @pytest.fixture(scope="module")
 def loose_problems():
     """Problems of the example's closed loop whose certified gap stayed open (relaxation path)."""
-    scenario = afdmpc.load_scenario("pitch-fault").with_(steps=110)
-    settings = scenario.controller.replace(kind="discriminating", warm_start=False)
-    steps = []
-    afdmpc.simulate(scenario, settings, noise_sigma=0.005, seed=2, on_step=lambda k, r: steps.append(r))
-    return [(steps[k].problem, steps[k].discrimination, steps[k - 1].plan) for k in range(1, len(steps))
-            if steps[k].problem is not None and steps[k].discrimination.relative_gap is not None
-            and steps[k].discrimination.relative_gap > 1e-4]
+    return [(p, r, plan) for p, r, plan in _loop(110) if r.relative_gap is not None and r.relative_gap > 1e-4]
 
 
 def test_an_expected_gap_loosens_the_relaxation_and_its_bound_stays_valid(loose_problems):

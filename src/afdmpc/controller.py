@@ -352,7 +352,7 @@ class Controller:
         self._problem: DiscriminationProblem | None = None
         self._plan: np.ndarray | None = None
         self._last_tight = True  # whether the last solve was optimal to its certified bound (see _nonconvex)
-        self._last_gap: float | None = None  # its certified relative gap
+        self._last_gap = 0.0  # its certified relative gap (0 when it had none)
         self._sdp_memory.clear()
         if self.diagnoser is not None:
             self.diagnoser.reset()
@@ -661,12 +661,12 @@ class Controller:
                 # that gap: the relaxation then needs no more accuracy than a share of it, and the
                 # shifted plan is a start of the refinement instead of a candidate for a certificate
                 start = self._shifted_plan()
-                expected = None if self._last_tight else self._last_gap if self._last_gap is not None else 0.0
+                expected = None if self._last_tight else self._last_gap
                 result = self._solve(problem, settings=self._solver_settings, rng=self._rng, deadline=deadline,
                                      warm_start=start, expected_gap=expected)  # type: ignore[call-arg]
                 self._last_tight = _tight(result)
                 gap = result.relative_gap
-                self._last_gap = gap if gap is not None and 0.0 < gap < math.inf else None
+                self._last_gap = gap if gap is not None and 0.0 < gap < math.inf else 0.0
                 return result
             return self._solve(problem, settings=self._solver_settings, rng=self._rng, deadline=deadline)
         except _PASS_THROUGH:
