@@ -319,3 +319,66 @@ def test_the_controller_hints_the_gap_only_after_a_suboptimal_step():
         else:
             assert tol is None
     assert hinted >= 5
+
+
+def test_the_shifted_plan_is_mostly_certified_without_a_qp_and_its_bound_is_valid(loop_problems):
+    """The polish alone (no refinement) certifies most certified steps of the loop; each such
+    certificate agrees with Clarabel's solve of the relaxation."""
+    direct = refined = 0
+    for problem, _result, plan in loop_problems:
+        data = relax(problem)
+        built: list[Refiner] = []
+
+        def make(problem=problem, built=built) -> Refiner:
+            built.append(Refiner(problem))
+            return built[-1]
+
+        local = certified_start(problem, _shifted(plan), data, make)
+        if not local.certified:
+            continue
+        if built:
+            refined += 1
+            continue
+        direct += 1
+        sol = solve_sdp(data, "clarabel")
+        scale = max(1.0, abs(local.objective))
+        assert problem.is_feasible(local.u, tol=1e-9)
+        assert local.lower_bound <= sol.primal_objective + 1e-7 * scale
+        assert local.objective - sol.lower_bound <= 1e-7 * scale
+    assert direct >= 10 and direct > refined
+
+
+def test_the_corrections_find_the_active_sets_a_start_misreads(loop_problems, monkeypatch):
+    """From a certified optimum with one saturated input pulled inside its box, the sets read off
+    the start miss that bound: a correction adds it back and reaches the same certified point
+    (on most such starts); without corrections the polish stops at a point that is not optimal."""
+    from afdmpc.solvers import warm_start
+
+    tried = fixed = 0
+    for problem, _result, plan in loop_problems:
+        data = relax(problem)
+        best = certified_start(problem, _shifted(plan), data, Refiner(problem))
+        if not best.certified:
+            continue
+        rows = problem.Q_c @ best.u + problem.q_c
+        for j in np.flatnonzero(np.abs(rows) >= 1.0 - 1e-7):
+            i = int(np.argmax(np.abs(problem.Q_c[j])))  # the input of this box row
+            moved = best.u.copy()
+            moved[i] -= 1e-3 * np.sign(rows[j]) * np.sign(problem.Q_c[j, i])
+            if problem.constraint_violation(moved) > 0.0:
+                continue
+            monkeypatch.setattr(warm_start, "_SET_CORRECTIONS", 0)
+            without = certify_point(problem, moved, data)
+            monkeypatch.undo()
+            if without.certified:
+                continue  # the released bound was not needed (a zero multiplier)
+            tried += 1
+            local = certify_point(problem, moved, data)
+            if local.certified:
+                fixed += 1
+                assert np.allclose(local.u, best.u, atol=1e-7)
+                assert abs(local.objective - best.objective) <= 1e-9 * max(1.0, abs(best.objective))
+            break
+        if tried >= 8:
+            break
+    assert tried >= 3 and fixed >= 0.75 * tried  # a heuristic: most, not all

@@ -112,6 +112,14 @@ TAIL_RESERVE_DECAY = 0.998
 TAIL_RESERVE_MARGIN = 1.25
 #: The reserve never takes more than this share of the budget from the solve.
 TAIL_RESERVE_MAX_SHARE = 0.5
+#: The warm start's polish is tried first (``solve_discrimination(..., polish_first=True)``) while
+#: the exponential average (weight ``POLISH_ODDS_WEIGHT``) of how often it certified the step is
+#: at least ``POLISH_ODDS_MIN``: a failed polish costs about half of what a successful one saves
+#: (on the example; more on larger problems).  Skipped steps raise the average by
+#: ``POLISH_ODDS_RECOVERY``, so after a run of failures it is tried again every dozen steps or so.
+POLISH_ODDS_MIN = 0.35
+POLISH_ODDS_WEIGHT = 0.2
+POLISH_ODDS_RECOVERY = 0.01
 
 
 class Fallback(enum.StrEnum):
@@ -353,6 +361,7 @@ class Controller:
         self._plan: np.ndarray | None = None
         self._last_tight = True  # whether the last solve was optimal to its certified bound (see _nonconvex)
         self._last_gap = 0.0  # its certified relative gap (0 when it had none)
+        self._polish_odds = 1.0  # how often the warm start's polish alone certified it (see _polish_first)
         self._sdp_memory.clear()
         if self.diagnoser is not None:
             self.diagnoser.reset()
@@ -662,8 +671,11 @@ class Controller:
                 # shifted plan is a start of the refinement instead of a candidate for a certificate
                 start = self._shifted_plan()
                 expected = None if self._last_tight else self._last_gap
+                polish = self._polish_odds >= POLISH_ODDS_MIN
                 result = self._solve(problem, settings=self._solver_settings, rng=self._rng, deadline=deadline,
-                                     warm_start=start, expected_gap=expected)  # type: ignore[call-arg]
+                                     warm_start=start, expected_gap=expected,  # type: ignore[call-arg]
+                                     polish_first=polish)
+                self._record_polish(polish, result)
                 self._last_tight = _tight(result)
                 gap = result.relative_gap
                 self._last_gap = gap if gap is not None and 0.0 < gap < math.inf else 0.0
@@ -673,6 +685,16 @@ class Controller:
             raise
         except BaseException as exc:  # noqa: BLE001 - the loop must survive any solver
             return _failed(exc, s.method.value)
+
+    def _record_polish(self, tried: bool, result: DiscriminationResult) -> None:
+        """Follow how often the warm start's polish alone certifies it: an exponential average of
+        its outcomes where it was tried; where it was not, the odds recover slowly, so that it is
+        tried again now and then (the loop may have moved to where it pays)."""
+        outcome = getattr(result.info, "warm_start_polish", None)
+        if outcome is not None:
+            self._polish_odds += POLISH_ODDS_WEIGHT * (float(outcome == "certified") - self._polish_odds)
+        elif not tried:
+            self._polish_odds = min(1.0, self._polish_odds + POLISH_ODDS_RECOVERY)
 
     def _no_worse_than_plain(self, candidate: _Candidate, plain: _Candidate) -> _Candidate:
         """``"auto"``: the plain QP's plan when it scores better in (13) than the solver's point.

@@ -255,7 +255,8 @@ def _generator(rng: object, settings: SolverSettings) -> np.random.Generator:
 def solve_discrimination(problem: DiscriminationProblem, settings: SolverSettings | None = None,
                          rng: np.random.Generator | None = None, *, deadline: float | None = None,
                          memory: WorkingSetMemory | None = None, warm_start: object = None,
-                         expected_gap: object = None, **overrides: Any) -> DiscriminationResult:
+                         expected_gap: object = None, polish_first: object = True,
+                         **overrides: Any) -> DiscriminationResult:
     """Solve the discrimination problem (the common form of eqs. (11)-(13)); see the module docstring.
 
     Parameters
@@ -299,6 +300,14 @@ def solve_discrimination(problem: DiscriminationProblem, settings: SolverSetting
         when it was loosened.  A ``warm_start`` is then not tried for a certificate: it is a
         start of the refinement in place of the last of the ``n_starts`` distinct draws (the
         best draw is refined still, so the point is never worse than the paper's method's).
+    polish_first
+        With a ``warm_start`` tried for a certificate: polish it as it is (Newton on its KKT
+        system, with corrections of its active sets) and certify that, before refining it
+        (default True).  In the example's loop the polish alone certifies about four in five of
+        the certified steps, with no QP; where it rarely does (``quadruple-tank``: about one in
+        ten) it costs more than it saves, and the controller turns it off (see
+        :class:`~afdmpc.controller.Controller`).  ``info["warm_start_polish"]`` says
+        ``"certified"`` or ``"failed"`` when it was tried.
     **overrides
         Fields of :class:`~afdmpc.settings.SolverSettings` that replace those of ``settings``:
         ``solve_discrimination(problem, method="refined", n_draws=50, seed=0)``.
@@ -337,8 +346,10 @@ def solve_discrimination(problem: DiscriminationProblem, settings: SolverSetting
     check_draws(s.n_draws, problem.n)
     start = _warm_start_point(warm_start, problem.n)
     tol = _relaxation_tolerance(expected_gap, s)
+    if not isinstance(polish_first, (bool, np.bool_)):
+        raise SettingsError(f"expected True or False, got {_short(polish_first)}", field="polish_first")
     return _Solve(problem, s, _generator(rng, s), deadline, t_start, memory, start, tol,
-                  loose=expected_gap is not None).run()
+                  loose=expected_gap is not None, polish_first=bool(polish_first)).run()
 
 
 def _relaxation_tolerance(expected_gap: object, s: SolverSettings) -> float | None:
@@ -378,8 +389,9 @@ class _Solve:
     def __init__(self, problem: DiscriminationProblem, settings: SolverSettings,
                  rng: np.random.Generator, deadline: float | None, t_start: float,
                  memory: WorkingSetMemory | None = None, warm_start: np.ndarray | None = None,
-                 sdp_tol: float | None = None, loose: bool = False) -> None:
+                 sdp_tol: float | None = None, loose: bool = False, polish_first: bool = True) -> None:
         self.problem = problem
+        self.polish_first = polish_first
         self.memory = memory
         self.sdp_tol = sdp_tol  # the relaxation's tolerance when loosened (see _relaxation_tolerance)
         self.warm_start = warm_start if settings.warm_start and settings.method is SolveMethod.REFINED else None
@@ -474,10 +486,8 @@ class _Solve:
                                        f"the last warm starts took {1e3 * expected:.2f} ms")
             return None
         try:
-            self.line_data = LineData(problem)
-            refiner = Refiner(problem, max_iter=min(s.max_refine_iter, WARM_START_QPS), line_data=self.line_data)
-            self.refiner = refiner
-            local = certified_start(problem, start, data, refiner, deadline=self.soft)
+            local = certified_start(problem, start, data, self._warm_start_refiner, deadline=self.soft,
+                                    polish_first=self.polish_first)
         except Exception as exc:  # noqa: BLE001 - numerical trouble must not raise: the relaxation follows
             self.info["warm_start"] = f"failed: {exc!r}"
             self.timings["warm_start"] = 1e3 * (time.perf_counter() - t0)
@@ -485,6 +495,8 @@ class _Solve:
         elapsed = time.perf_counter() - t0
         _note_cost(_WARM_START_COST, key, elapsed)
         self.timings["warm_start"] = 1e3 * elapsed
+        if self.polish_first and (local.polished or self.refiner is not None):  # tried (else refused before)
+            self.info["warm_start_polish"] = "certified" if local.polished else "failed"
         if not local.certified or local.u is None:
             self.info["warm_start"] = local.reason
             if local.u is not None:  # the local optimum reached: a start of the refinement that follows
@@ -495,6 +507,14 @@ class _Solve:
         self.info["warm_start"] = "certified"
         self.timings.update(sdp=0.0, randomization=0.0, refine=0.0)
         return self.finish(local.u, local.objective, local.lower_bound, SolveStatus.OPTIMAL, 1, 0)
+
+    def _warm_start_refiner(self) -> Refiner:
+        """The refiner of the warm start (built only when the shifted plan is not certified as it
+        is); the refinement after the relaxation reuses it and its line data."""
+        self.line_data = LineData(self.problem)
+        self.refiner = Refiner(self.problem, max_iter=min(self.s.max_refine_iter, WARM_START_QPS),
+                               line_data=self.line_data)
+        return self.refiner
 
     # -- the relaxation (14), with the fallback backend ---------------------------------------
     def _relaxation(self, data: SDPData | None = None) -> SDPSolution:

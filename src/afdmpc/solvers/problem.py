@@ -370,6 +370,7 @@ class SolverInfo(FieldMapping):
     """What a discrimination solve did, beyond its result (None: does not apply)."""
 
     warm_start: str | None = None
+    warm_start_polish: str | None = None
     sdp_solver: str | None = None
     sdp_status: str | None = None
     sdp_iterations: int | None = None

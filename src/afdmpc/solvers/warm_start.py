@@ -19,8 +19,8 @@ the trace direction, which lowers the bound by a few rounding errors).  A point 
 is within :data:`CERTIFIED_GAP` (relative) of the bound so certified is optimal to the tolerance
 of an SDP solve, and the relaxation need not be solved at all.
 
-:func:`certified_start` is that path: the refinement of :mod:`.refine` from the warm start (two
-QPs, median, on the example's loop), the active sets read off the point, a Gauss-Newton polish
+:func:`certified_start` is that path: the warm start as it is, else the refinement of :mod:`.refine`
+from it (two QPs, median, on the example's loop); the active sets read off the point, a Gauss-Newton polish
 of the KKT system above (a least-squares step, so that a degenerate vertex, with more active
 rows than unknowns, is no obstacle), then the certificate.  It fails, and says why, when the
 start is not feasible, the polished multipliers have the wrong sign, or the bound is short of
@@ -34,15 +34,18 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
 
 from .problem import FEASIBILITY_TOL, DiscriminationProblem
-from .randomization import _kernel_data, checked_point
+from .randomization import _checked_point, _kernel_data, checked_point
 from .refine import Refiner, _quadratics
 from .sdp import SDPData
+from .sdp_fast.certificate import _NO_DIRECTION, _certify
+from .sdp_fast.layout import layout
 
 __all__ = ["CERTIFIED_GAP", "MAX_QPS", "LocalCertificate", "certify_point", "certified_start"]
 
@@ -62,6 +65,13 @@ _POLISH_STEPS = 8
 _RANK_TOL = 1e-12
 #: A polished multiplier below ``-_SIGN_TOL * (1 + max |multiplier|)`` has the wrong sign.
 _SIGN_TOL = 1e-9
+#: A term below the active ones, or a bound row past 1, by more than this (relative) joins its set.
+_VIOLATION_TOL = 1e-9
+#: Corrections of the active sets at most (:func:`_corrected_sets`).  On 209 warm starts of the
+#: example's loop (300 steps), the polish alone certified 62, 134, 143, 150 and 160 with 0, 2, 3,
+#: 4 and 8 corrections, and a failed attempt took 130, 177, 205, 265 and 399 us (median, one
+#: run): past 3 the certificates gained no longer pay for the longer failures.
+_SET_CORRECTIONS = 3
 
 
 @njit(cache=True)
@@ -298,6 +308,8 @@ class LocalCertificate:
     objective: float
     lower_bound: float | None
     reason: str = ""
+    #: Whether the polish of the warm start as it came, without a refinement, reached the point.
+    polished: bool = False
 
     @property
     def certified(self) -> bool:
@@ -310,61 +322,276 @@ def _failed(reason: str, u: np.ndarray | None = None, objective: float = math.na
     return LocalCertificate(u, objective, lower_bound, reason)
 
 
+@njit(cache=True)
+def _has_new(candidates, current):
+    """Whether some entry of ``candidates`` is not in ``current`` (both short index vectors)."""
+    for i in range(candidates.shape[0]):
+        found = False
+        for j in range(current.shape[0]):
+            if current[j] == candidates[i]:
+                found = True
+                break
+        if not found:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _first_blocking(u, d, s, terms, bounds, M, m, z, Q_c, q_c, values, grads, tol):
+    """The first constraint outside the active sets met on the segment ``u + a d``, ``0 < a <= 1``:
+    a term falling to the active ones' value, or a bound row reaching ``+-1``.  Returns ``(a,
+    kind, index, side)``: ``kind`` 1 a term, 2 a row (``side`` its sign), 0 none (``a = 1``)."""
+    K, n = m.shape
+    J = Q_c.shape[0]
+    _quadratics(u, M, m, z, values, grads)
+    in_terms = np.zeros(K, dtype=np.bool_)
+    for a in range(terms.shape[0]):
+        in_terms[terms[a]] = True
+    in_bounds = np.zeros(J, dtype=np.bool_)
+    for b in range(bounds.shape[0]):
+        in_bounds[bounds[b]] = True
+    # the active terms' common value along the segment, from the first active term
+    a0 = terms[0]
+    lin0 = 0.0
+    for i in range(n):
+        lin0 += grads[a0, i] * d[i]
+    quad0 = 0.0
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += M[a0, i, j] * d[j]
+        quad0 += d[i] * acc
+    best, kind, index, side = 1.0, 0, -1, 0.0
+    for k in range(K):
+        if in_terms[k]:
+            continue
+        # q_k - q_a0 along the segment: c + b a + q a^2, positive at a = 0 (k is above)
+        c = values[k] - values[a0]
+        if not c > tol * (1.0 + abs(s)):
+            continue
+        lin = 0.0
+        quad = 0.0
+        for i in range(n):
+            lin += grads[k, i] * d[i]
+            acc = 0.0
+            for j in range(n):
+                acc += M[k, i, j] * d[j]
+            quad += d[i] * acc
+        b_, q_ = lin - lin0, quad - quad0
+        root = np.inf
+        if abs(q_) <= 1e-300:
+            if b_ < 0.0:
+                root = -c / b_
+        else:
+            disc = b_ * b_ - 4.0 * q_ * c
+            if disc >= 0.0:
+                sq = math.sqrt(disc)
+                for r in ((-b_ - sq) / (2.0 * q_), (-b_ + sq) / (2.0 * q_)):
+                    if 0.0 < r < root:
+                        root = r
+        if root < best:
+            best, kind, index, side = root, 1, k, 0.0
+    for j in range(J):
+        if in_bounds[j]:
+            continue
+        row, slope = q_c[j], 0.0
+        for i in range(n):
+            row += Q_c[j, i] * u[i]
+            slope += Q_c[j, i] * d[i]
+        if abs(row) > 1.0 + tol:
+            continue  # violated already (a start feasible only to tolerance): not a blocking row
+        if slope > 0.0:
+            a = (1.0 - row) / slope
+            sign = 1.0
+        elif slope < 0.0:
+            a = (-1.0 - row) / slope
+            sign = -1.0
+        else:
+            continue
+        if a < best:
+            best, kind, index, side = max(a, 0.0), 2, j, sign
+    return best, kind, index, side
+
+
+@njit(cache=True)
+def _corrected_sets(u0, s0, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps, rounds, sign_tol, tol,
+                    term_tol, bound_tol):
+    """An active-set iteration on the KKT system from the sets read off the start, ``rounds``
+    corrections at most.  Each round polishes (:func:`_polish`) the current sets from the current
+    point and moves towards the polished point only as far as the first term or bound row it
+    meets (:func:`_first_blocking`), which then joins its set; a full step ends at a KKT point of
+    the sets, where a multiplier of the wrong sign leaves its set (the most negative first).  A
+    start on the active sets of a KKT point (the shifted plan of a closed loop, whose saturated
+    inputs stay saturated, or a local optimum) needs no correction.  Returns ``_polish``'s tuple
+    and the sets of the last polish."""
+    K, n = m.shape
+    values = np.empty(K)
+    grads = np.empty((K, n))
+    ok, u, mu, kappa, s = _polish(u0, s0, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps)
+    point, level = u0.copy(), s0
+    for _round in range(rounds):
+        if not ok or terms.shape[0] == 0:
+            break
+        d = u - point
+        a, kind, index, side = _first_blocking(point, d, level, terms, bounds, M, m, z, Q_c, q_c, values, grads,
+                                               tol)
+        if kind == 1:
+            terms = np.append(terms, index)
+        elif kind == 2:
+            bounds = np.append(bounds, index)
+            signs = np.append(signs, side)
+        if kind != 0:
+            point = point + a * d
+            _quadratics(point, M, m, z, values, grads)
+            level = values[terms[0]]
+            ok, u, mu, kappa, s = _polish(point, level, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps)
+            continue
+        # a full step: a KKT point of these sets.  Rows and terms tied at it join them first (the
+        # optimum of a saturated plan is a degenerate vertex: its multipliers have the right signs
+        # only with every tied term); else the most negative multiplier leaves its set, if any
+        point, level = u.copy(), s
+        tied_terms, tied_rows, tied_signs, _lowest = _active_sets(point, Q_c, q_c, M, m, z, term_tol, bound_tol)
+        if _has_new(tied_terms, terms) or _has_new(tied_rows, bounds):
+            terms, bounds, signs = tied_terms, tied_rows, tied_signs
+            ok, u, mu, kappa, s = _polish(point, level, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps)
+            continue
+        largest = 0.0
+        for i in range(mu.shape[0]):
+            largest = max(largest, abs(mu[i]))
+        for i in range(kappa.shape[0]):
+            largest = max(largest, abs(kappa[i]))
+        lowest, drop_term, drop_row = -sign_tol * (1.0 + largest), -1, -1
+        for i in range(mu.shape[0]):
+            if mu[i] < lowest and terms.shape[0] > 1:
+                lowest, drop_term, drop_row = mu[i], i, -1
+        for i in range(kappa.shape[0]):
+            if kappa[i] < lowest:
+                lowest, drop_term, drop_row = kappa[i], -1, i
+        if drop_term >= 0:
+            keep = np.ones(terms.shape[0], dtype=np.bool_)
+            keep[drop_term] = False
+            terms = terms[keep]
+        elif drop_row >= 0:
+            keep = np.ones(bounds.shape[0], dtype=np.bool_)
+            keep[drop_row] = False
+            bounds, signs = bounds[keep], signs[keep]
+        else:
+            break
+        ok, u, mu, kappa, s = _polish(point, level, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps)
+    return ok, u, mu, kappa, s, terms, bounds, signs
+
+
+@njit(cache=True)
+def _certify_kernel(u0, Q_J, q_J, M, m, z, Q_c, q_c, R, r, s, C, T, S, S_rhs, h, rl, rr, dir_nu, dir_lam,
+                    dir_min_eig, scale, term_tol, bound_tol, steps, rounds, sign_tol, feasibility_tol):
+    """The whole of :func:`certify_point` but the messages, in one compiled call: active sets,
+    KKT polish, sign and feasibility checks, the dual point and its certificate (with the repair
+    by the trace direction when the check alone fails, as :func:`.sdp_fast.certificate._certificate`).
+
+    Returns ``(code, point, objective, bound, violation)``: ``code`` 0 a certified dual point
+    (``bound`` its value, scaled units), 1 the polish diverged, 2 a multiplier of the wrong sign,
+    3 the point is infeasible, 4 ``Z`` is not PSD."""
+    nan = np.nan
+    terms, bounds, signs, lowest = _active_sets(u0, Q_c, q_c, M, m, z, term_tol, bound_tol)
+    ok, polished, mu, kappa, _s, terms, bounds, signs = _corrected_sets(
+        u0, lowest, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps, rounds, sign_tol, _VIOLATION_TOL,
+        term_tol, bound_tol)
+    if not ok:
+        return 1, u0, nan, nan, nan
+    largest = 0.0
+    for a in range(mu.shape[0]):
+        largest = max(largest, abs(mu[a]))
+    for b in range(kappa.shape[0]):
+        largest = max(largest, abs(kappa[b]))
+    largest += 1.0
+    if (mu.shape[0] and mu.min() < -sign_tol * largest) or (kappa.shape[0] and kappa.min() < -sign_tol * largest):
+        return 2, polished, nan, nan, nan
+    violation, objective = _checked_point(polished, Q_J, q_J, M, m, z, Q_c, q_c, R, r, s)
+    if not violation <= feasibility_tol:
+        polished = u0  # the polish left the feasible set: certify the point as it came
+        violation, objective = _checked_point(polished, Q_J, q_J, M, m, z, Q_c, q_c, R, r, s)
+        if not violation <= feasibility_tol:
+            return 3, polished, objective, nan, violation
+    lam, mu_full, nu = _dual_point(polished, np.maximum(mu, 0.0), np.maximum(kappa, 0.0), terms, bounds, signs,
+                                   q_J, m, z, q_c, m.shape[0], scale)
+    L, n_rlt = S.shape[0], rl.shape[0]
+    eta, zeta = np.zeros(L), np.zeros(n_rlt)
+    mu_out, nu_out, eta_out, zeta_out = np.empty(mu_full.shape[0]), np.empty(nu.shape[0]), np.empty(L), np.empty(n_rlt)
+    certified, bound, _lam, _correction = _certify(C, T, S, S_rhs, h, rl, rr, lam, mu_full, nu, eta, zeta,
+                                                   _NO_DIRECTION, 0.0, 0.0, mu_out, nu_out, eta_out, zeta_out)
+    if not certified and dir_min_eig > 0.0:
+        certified, bound, _lam, _correction = _certify(C, T, S, S_rhs, h, rl, rr, lam, mu_full, nu, eta, zeta,
+                                                       dir_nu, dir_lam, dir_min_eig, mu_out, nu_out, eta_out,
+                                                       zeta_out)
+    if not certified:
+        return 4, polished, objective, nan, violation
+    return 0, polished, objective, bound, violation
+
+
 def certify_point(problem: DiscriminationProblem, u: np.ndarray, data: SDPData) -> LocalCertificate:
     """Polish the local optimum ``u`` of ``problem`` and certify it by the relaxation ``data``
     (:func:`~afdmpc.solvers.sdp.relax` of the same problem), see the module docstring.
 
     The bound of a returned certificate is valid whatever ``u`` is (the dual point is checked);
     ``certified`` says whether it reaches the objective of the polished point."""
-    from .sdp_fast.certificate import _certificate
-    from .sdp_fast.layout import layout
-
     if len(problem.separation):
         return _failed("separation constraints are not handled by the warm start")
     if not len(problem.terms):
         return _failed("no terms")
-    (Q_J, q_J, M, m, z), (Q_c, q_c, _R, _r, _s) = _kernel_data(problem)
+    (Q_J, q_J, M, m, z), (Q_c, q_c, R, r, s) = _kernel_data(problem)
     point = np.array(u, dtype=float, order="C")
-    terms, bounds, signs, lowest = _active_sets(point, Q_c, q_c, M, m, z, _TERM_ACTIVE, _BOUND_ACTIVE)
-    ok, polished, mu, kappa, _s = _polish(point, lowest, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs,
-                                          _POLISH_STEPS)
-    if not ok:
-        return _failed("the KKT polish diverged")
-    largest = 1.0 + max(float(np.max(np.abs(mu), initial=0.0)), float(np.max(np.abs(kappa), initial=0.0)))
-    if (mu.size and mu.min() < -_SIGN_TOL * largest) or (kappa.size and kappa.min() < -_SIGN_TOL * largest):
-        return _failed("a multiplier of the KKT point has the wrong sign (not a local minimum of this active set)")
-    violation, objective = checked_point(problem, polished)
-    if not violation <= FEASIBILITY_TOL:
-        polished = point  # the polish left the feasible set: certify the point as it came
-        violation, objective = checked_point(problem, polished)
-        if not violation <= FEASIBILITY_TOL:
-            return _failed(f"the point violates a constraint by {violation:.1e}")
-    scale = data.objective_scale
-    lam, mu_full, nu = _dual_point(polished, np.maximum(mu, 0.0), np.maximum(kappa, 0.0), terms, bounds, signs,
-                                   q_J, m, z, q_c, len(problem.terms), scale)
     lay = layout(data)
-    cert = _certificate(data, lay, lam, mu_full, nu, np.zeros(lay.L), np.zeros(lay.R))
-    if cert.lower_bound is None:
+    trace = data._trace
+    scale = data.objective_scale
+    code, polished, objective, raw_bound, violation = _certify_kernel(
+        point, Q_J, q_J, M, m, z, Q_c, q_c, R, r, s, lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left,
+        lay.rlt_right, trace.nu, trace.lam, trace.min_eig, scale, _TERM_ACTIVE, _BOUND_ACTIVE, _POLISH_STEPS,
+        _SET_CORRECTIONS, _SIGN_TOL, FEASIBILITY_TOL)
+    objective = float(objective)
+    if code == 1:
+        return _failed("the KKT polish diverged")
+    if code == 2:
+        return _failed("a multiplier of the KKT point has the wrong sign (not a local minimum of this active set)")
+    if code == 3:
+        return _failed(f"the point violates a constraint by {float(violation):.1e}")
+    if code == 4:
         return _failed("the dual point of the KKT multipliers is not dual feasible (Z is not PSD)", polished,
                        objective)
-    bound = min(scale * cert.lower_bound, objective)
-    gap = (objective - scale * cert.lower_bound) / max(1.0, abs(objective))
+    lower_bound = float(raw_bound)
+    bound = min(scale * lower_bound, objective)
+    gap = (objective - scale * lower_bound) / max(1.0, abs(objective))
     if gap > CERTIFIED_GAP:
         return _failed(f"the certified bound is {gap:.1e} (relative) below the point", polished, objective, bound)
     return LocalCertificate(polished, objective, bound)
 
 
-def certified_start(problem: DiscriminationProblem, u_start: np.ndarray, data: SDPData, refiner: Refiner,
-                    deadline: float | None = None) -> LocalCertificate:
-    """Refine ``u_start`` (by ``refiner``, of the same problem) and certify the point reached
-    (:func:`certify_point`); an infeasible or non-finite start is refused with its reason."""
+def certified_start(problem: DiscriminationProblem, u_start: np.ndarray, data: SDPData,
+                    refiner: Refiner | Callable[[], Refiner], deadline: float | None = None,
+                    polish_first: bool = True) -> LocalCertificate:
+    """Certify ``u_start`` as it is (with ``polish_first``), else refine it (by ``refiner``, of
+    the same problem) and certify the point reached (:func:`certify_point`); an infeasible or
+    non-finite start is refused with its reason.
+
+    In a closed loop the shifted plan often lies near the active sets of the new optimum (its
+    saturated inputs stay saturated): the polish and its corrections (:func:`_corrected_sets`)
+    then reach the optimum, and no QP is solved.  Where they rarely do (a plan far from every
+    bound, many terms), ``polish_first = False`` saves the attempt.  ``refiner`` may be a
+    zero-argument callable that builds the :class:`Refiner`: it is called only when the
+    refinement runs.  The certificate's ``polished`` says whether the polish alone reached it."""
     start = np.array(u_start, dtype=float, order="C").reshape(-1)
     if start.shape != (problem.n,):
         return _failed(f"the warm start has {start.size} entries, the problem {problem.n}")
     violation, _objective = checked_point(problem, start)
     if not violation <= 1e-7:
         return _failed("the warm start is not feasible" if math.isfinite(violation) else "the warm start is not finite")
-    result = refiner.run(start, deadline=deadline)
+    if deadline is not None and time.perf_counter() >= deadline:
+        return _failed("the deadline passed before the warm start")
+    if polish_first:
+        direct = certify_point(problem, start, data)
+        if direct.certified:
+            return replace(direct, polished=True)
+    run = refiner if isinstance(refiner, Refiner) else refiner()
+    result = run.run(start, deadline=deadline)
     if deadline is not None and time.perf_counter() >= deadline:
         return _failed("the deadline passed during the refinement")
     return certify_point(problem, result.u, data)
