@@ -382,3 +382,43 @@ def test_the_corrections_find_the_active_sets_a_start_misreads(loop_problems, mo
         if tried >= 8:
             break
     assert tried >= 3 and fixed >= 0.75 * tried  # a heuristic: most, not all
+
+
+def test_polish_first_false_skips_the_polish_and_the_refinement_still_certifies(loop_problems):
+    for problem, _result, plan in loop_problems:
+        on = solve_discrimination(problem, warm_start=_shifted(plan))
+        if on.info.warm_start_polish != "certified":
+            continue
+        off = solve_discrimination(problem, warm_start=_shifted(plan), polish_first=False)
+        assert off.info.warm_start_polish is None
+        if off.info["warm_start"] == "certified":
+            scale = max(1.0, abs(on.objective))
+            assert abs(off.objective - on.objective) <= 1e-9 * scale
+            return
+    pytest.fail("no step certified both ways")
+
+
+@pytest.mark.parametrize("bad", ["yes", 1, None, np.array([True])])
+def test_a_malformed_polish_first_is_one_settings_error(bad):
+    problem = concave_problem(n=3, seed=0)
+    with pytest.raises(SettingsError) as err:
+        solve_discrimination(problem, warm_start=np.zeros(3), polish_first=bad)
+    assert err.value.field == "polish_first"
+
+
+@pytest.mark.parametrize(("name", "mostly"), [("pitch-fault", True), ("quadruple-tank", False)])
+def test_the_controller_polishes_first_where_it_pays(name, mostly):
+    """On the example the polish is tried at nearly every warm start; on the quadruple tank, where
+    it seldom certifies, the controller tries it only now and then."""
+    scenario = afdmpc.load_scenario(name)
+    seen = []
+    afdmpc.simulate(scenario, scenario.controller.replace(kind="discriminating"), steps=150, seed=0,
+                    on_step=lambda k, r: seen.append(r.discrimination))
+    tried_for_certificate = [d for d in seen if d is not None and d.info.warm_start is not None
+                             and not d.info.warm_start.startswith("the warm start")]
+    polished = [d for d in tried_for_certificate if d.info.warm_start_polish is not None]
+    share = len(polished) / len(tried_for_certificate)
+    if mostly:
+        assert share >= 0.8
+    else:
+        assert 0.0 < share <= 0.5
