@@ -238,3 +238,52 @@ def test_qp_step_minimises_the_convex_majorant(seed):
     # and the majorant lies above f, touching it at u0
     assert float(problem.objective(step)) <= majorant(step) + 1e-9
     assert majorant(u0) == pytest.approx(float(problem.objective(u0)), abs=1e-9)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 6), K=st.integers(1, 5), L=st.integers(0, 1),
+       indefinite_p=st.booleans())
+def test_the_hot_started_workspace_solves_each_qp_as_a_cold_solve(seed, n, K, L, indefinite_p):
+    """The QPs of one refiner on its DAQP workspace, each hot-started from the last one's working
+    set, against the same QPs solved cold: the same (unique, strictly convex) solutions."""
+    import daqp
+
+    from afdmpc.solvers import refine as refine_module
+
+    rng = np.random.default_rng(seed)
+    problem = random_problem(rng, n=n, K=K, L=L, indefinite_p=indefinite_p)
+    points = [u for u in (feasible_point(rng, problem, tries=500) for _ in range(6)) if u is not None]
+
+    class Cold(Refiner):
+        def _hot_qp(self, f):
+            x, _fval, exitflag, info = daqp.solve(self.H, f, self.A, self.bupper, self.blower,
+                                                  primal_tol=refine_module.DAQP_PRIMAL_TOL)
+            return x, exitflag, int(info.get("iterations", 0))
+
+    hot, cold = Refiner(problem), Cold(problem)
+    for u in points:
+        a, _ = hot._qp_step(u)
+        b, _ = cold._qp_step(u)
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert np.allclose(a, b, rtol=1e-6, atol=1e-6)
+    assert hot._workspace is not None or not points
+
+
+def _raise(self, f):
+    raise AttributeError("no workspace API")
+
+
+@pytest.mark.parametrize("failure", [lambda self, f: (np.zeros(self.nx), -1, 3), _raise],
+                         ids=["exitflag", "raises"])
+def test_a_failing_workspace_falls_back_to_the_cold_qp(monkeypatch, failure):
+    """A QP the hot-started workspace does not solve (or a workspace that raises) is solved again
+    cold: the refinement goes on."""
+    rng = np.random.default_rng(3)
+    problem = random_problem(rng, n=4, K=3)
+    u0 = feasible_point(rng, problem)
+    expected = Refiner(problem).run(u0)
+    monkeypatch.setattr(Refiner, "_hot_qp", failure)
+    result = Refiner(problem).run(u0)
+    assert result.status == expected.status
+    assert result.objective == pytest.approx(expected.objective, rel=1e-7, abs=1e-7)

@@ -18,7 +18,9 @@ Minimising the convex majorant ``g`` is the QP (in ``(u, tau)``)
     \\quad \\text{s.t.}\\; \\tau \\ge l_k(u)\\;\\forall k,\\;\\; \\|Q_c u + q_c\\|_\\infty \\le 1,\\;\\;
     q_l(u_0) + \\nabla q_l(u_0)^\\top (u - u_0) \\ge 1 \\;\\forall l,
 
-solved by DAQP.  ``Q_J = Q_J^+ - Q_J^-`` splits an indefinite ``Q_J`` (the concave part
+solved by DAQP, on one workspace per Hessian (``daqp.Model``): each QP updates the linear term
+and the rows, and starts from the working set the last one ended with.  ``Q_J = Q_J^+ - Q_J^-``
+splits an indefinite ``Q_J`` (the concave part
 ``-u'Q_J^- u`` is linearised with the ``l_k``).  The linearised separation constraints are inner
 approximations (``q_l`` convex: the tangent lies below), so every iterate stays feasible.  The
 proximal terms centred at the current point are what makes the Hessian positive definite (``J``
@@ -288,6 +290,7 @@ class Refiner:
         if self.has_tau:
             H[n, n] = 2.0 * self.prox
         self.H = H
+        self._workspace: daqp.Model | None = None  # set up at the first QP of this Hessian
 
     def _curvature_deficit(self) -> float:
         """``max_k (-lambda_min(P_k))``, 0 when every ``P_k`` is positive semidefinite.
@@ -335,14 +338,22 @@ class Refiner:
             _linearise(u0, *self._sep, values, grads, A, J + K, _NO_F, lin, 0.0)  # type: ignore[call-arg]
             # q_l(u0) + grad_l'(u - u0) >= 1
             self.blower[J + K:] = 1.0 - values + grads @ u0
-        # (warm-starting DAQP with the previous active set was tried: it raised the iteration
-        # count by half on random instances, so every QP starts cold)
+        # one DAQP workspace per Hessian: each QP updates its data and starts from the working set
+        # the last one ended with (the QPs of one refinement differ by a step; on the example's
+        # loop 4.6 active-set iterations a QP instead of 23.8 cold, 19 us instead of 43); a QP the
+        # workspace fails is solved again cold
         try:
-            x, _fval, exitflag, info = daqp.solve(self.H, f, A, self.bupper, self.blower,
-                                                  primal_tol=DAQP_PRIMAL_TOL)
-        except Exception:  # noqa: BLE001 - a solver failure must not escape the control loop
-            return None, 0
-        iterations = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
+            x, exitflag, iterations = self._hot_qp(f)
+        except Exception:  # noqa: BLE001 - the workspace failed: the cold solve below decides
+            x, exitflag, iterations = None, 0, 0
+        if exitflag < 1:
+            self._workspace = None
+            try:
+                x, _fval, exitflag, info = daqp.solve(self.H, f, A, self.bupper, self.blower,
+                                                      primal_tol=DAQP_PRIMAL_TOL)
+            except Exception:  # noqa: BLE001 - a solver failure must not escape the control loop
+                return None, iterations
+            iterations += int(info.get("iterations", 0)) if isinstance(info, dict) else 0
         if exitflag < 1:
             return None, iterations
         if type(x) is not np.ndarray or x.dtype != np.float64 or x.ndim != 1:
@@ -350,6 +361,21 @@ class Refiner:
         if not _all_finite(x):
             return None, iterations
         return x[:n].copy(), iterations
+
+    def _hot_qp(self, f: np.ndarray) -> tuple[np.ndarray, int, int]:
+        """This step's QP (linear term ``f``, the rows in ``A`` and ``blower``) on the refiner's
+        DAQP workspace, set up at the first QP of the current Hessian: ``(x, exitflag, iterations)``."""
+        workspace = self._workspace
+        if workspace is None:
+            workspace = daqp.Model()
+            workspace.setup(self.H, f, self.A, self.bupper, self.blower)
+            workspace.settings = {"primal_tol": DAQP_PRIMAL_TOL}
+            self._workspace = workspace
+        else:
+            workspace.update(f=f, A=self.A, blower=self.blower)
+        x, _fval, exitflag, info = workspace.solve()
+        iterations = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
+        return x, int(exitflag), iterations
 
     def run(self, u_start: np.ndarray, deadline: float | None = None) -> RefineResult:
         """Refine from ``u_start`` until no progress, ``max_iter`` QPs, or ``deadline`` (perf_counter)."""
