@@ -361,7 +361,7 @@ class Controller:
         self._plan: np.ndarray | None = None
         self._last_tight = True  # whether the last solve was optimal to its certified bound (see _nonconvex)
         self._last_gap = 0.0  # its certified relative gap (0 when it had none)
-        self._polish_odds = 1.0  # how often the warm start's polish alone certified it (see _polish_first)
+        self._polish_odds = 1.0  # how often the warm start's polish alone certified it (see _record_polish)
         self._sdp_memory.clear()
         if self.diagnoser is not None:
             self.diagnoser.reset()

@@ -303,9 +303,9 @@ def solve_discrimination(problem: DiscriminationProblem, settings: SolverSetting
     polish_first
         With a ``warm_start`` tried for a certificate: polish it as it is (Newton on its KKT
         system, with corrections of its active sets) and certify that, before refining it
-        (default True).  In the example's loop the polish alone certifies about four in five of
-        the certified steps, with no QP; where it rarely does (``quadruple-tank``: about one in
-        ten) it costs more than it saves, and the controller turns it off (see
+        (default True).  In the example's loop the polish alone certifies about three in four
+        of the certified steps, with no QP; where it rarely does (``quadruple-tank``: about one
+        attempt in eight) it costs more than it saves, and the controller turns it off (see
         :class:`~afdmpc.controller.Controller`).  ``info["warm_start_polish"]`` says
         ``"certified"`` or ``"failed"`` when it was tried.
     **overrides
@@ -495,8 +495,8 @@ class _Solve:
         elapsed = time.perf_counter() - t0
         _note_cost(_WARM_START_COST, key, elapsed)
         self.timings["warm_start"] = 1e3 * elapsed
-        if self.polish_first and (local.polished or self.refiner is not None):  # tried (else refused before)
-            self.info["warm_start_polish"] = "certified" if local.polished else "failed"
+        if local.polish is not None:
+            self.info["warm_start_polish"] = local.polish
         if not local.certified or local.u is None:
             self.info["warm_start"] = local.reason
             if local.u is not None:  # the local optimum reached: a start of the refinement that follows

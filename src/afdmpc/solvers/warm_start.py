@@ -308,8 +308,10 @@ class LocalCertificate:
     objective: float
     lower_bound: float | None
     reason: str = ""
-    #: Whether the polish of the warm start as it came, without a refinement, reached the point.
-    polished: bool = False
+    #: The polish of the warm start as it came (:func:`certified_start`): ``"certified"`` when it
+    #: reached this point without a refinement, ``"failed"`` when the refinement followed it,
+    #: None when it was not tried.
+    polish: str | None = None
 
     @property
     def certified(self) -> bool:
@@ -320,6 +322,17 @@ class LocalCertificate:
 def _failed(reason: str, u: np.ndarray | None = None, objective: float = math.nan,
             lower_bound: float | None = None) -> LocalCertificate:
     return LocalCertificate(u, objective, lower_bound, reason)
+
+
+@njit(cache=True)
+def _sign_floor(mu, kappa, sign_tol):
+    """A multiplier below this has the wrong sign: ``-sign_tol (1 + max |multiplier|)``."""
+    largest = 0.0
+    for a in range(mu.shape[0]):
+        largest = max(largest, abs(mu[a]))
+    for b in range(kappa.shape[0]):
+        largest = max(largest, abs(kappa[b]))
+    return -sign_tol * (largest + 1.0)
 
 
 @njit(cache=True)
@@ -420,7 +433,8 @@ def _corrected_sets(u0, s0, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, s
     corrections at most.  Each round polishes (:func:`_polish`) the current sets from the current
     point and moves towards the polished point only as far as the first term or bound row it
     meets (:func:`_first_blocking`), which then joins its set; a full step ends at a KKT point of
-    the sets, where a multiplier of the wrong sign leaves its set (the most negative first).  A
+    the sets, where the terms and rows tied there (:func:`_active_sets`) join them, or else a
+    multiplier of the wrong sign leaves its set (the most negative first).  A
     start on the active sets of a KKT point (the shifted plan of a closed loop, whose saturated
     inputs stay saturated, or a local optimum) needs no correction.  Returns ``_polish``'s tuple
     and the sets of the last polish."""
@@ -455,12 +469,7 @@ def _corrected_sets(u0, s0, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, s
             terms, bounds, signs = tied_terms, tied_rows, tied_signs
             ok, u, mu, kappa, s = _polish(point, level, Q_J, q_J, M, m, z, Q_c, q_c, terms, bounds, signs, steps)
             continue
-        largest = 0.0
-        for i in range(mu.shape[0]):
-            largest = max(largest, abs(mu[i]))
-        for i in range(kappa.shape[0]):
-            largest = max(largest, abs(kappa[i]))
-        lowest, drop_term, drop_row = -sign_tol * (1.0 + largest), -1, -1
+        lowest, drop_term, drop_row = _sign_floor(mu, kappa, sign_tol), -1, -1
         for i in range(mu.shape[0]):
             if mu[i] < lowest and terms.shape[0] > 1:
                 lowest, drop_term, drop_row = mu[i], i, -1
@@ -498,13 +507,8 @@ def _certify_kernel(u0, Q_J, q_J, M, m, z, Q_c, q_c, R, r, s, C, T, S, S_rhs, h,
         term_tol, bound_tol)
     if not ok:
         return 1, u0, nan, nan, nan
-    largest = 0.0
-    for a in range(mu.shape[0]):
-        largest = max(largest, abs(mu[a]))
-    for b in range(kappa.shape[0]):
-        largest = max(largest, abs(kappa[b]))
-    largest += 1.0
-    if (mu.shape[0] and mu.min() < -sign_tol * largest) or (kappa.shape[0] and kappa.min() < -sign_tol * largest):
+    floor = _sign_floor(mu, kappa, sign_tol)
+    if (mu.shape[0] and mu.min() < floor) or (kappa.shape[0] and kappa.min() < floor):
         return 2, polished, nan, nan, nan
     violation, objective = _checked_point(polished, Q_J, q_J, M, m, z, Q_c, q_c, R, r, s)
     if not violation <= feasibility_tol:
@@ -577,7 +581,8 @@ def certified_start(problem: DiscriminationProblem, u_start: np.ndarray, data: S
     then reach the optimum, and no QP is solved.  Where they rarely do (a plan far from every
     bound, many terms), ``polish_first = False`` saves the attempt.  ``refiner`` may be a
     zero-argument callable that builds the :class:`Refiner`: it is called only when the
-    refinement runs.  The certificate's ``polished`` says whether the polish alone reached it."""
+    refinement runs.  The certificate's ``polish`` says whether the polish was tried, and
+    whether it alone reached the point."""
     start = np.array(u_start, dtype=float, order="C").reshape(-1)
     if start.shape != (problem.n,):
         return _failed(f"the warm start has {start.size} entries, the problem {problem.n}")
@@ -589,12 +594,13 @@ def certified_start(problem: DiscriminationProblem, u_start: np.ndarray, data: S
     if polish_first:
         direct = certify_point(problem, start, data)
         if direct.certified:
-            return replace(direct, polished=True)
+            return replace(direct, polish="certified")
     run = refiner if isinstance(refiner, Refiner) else refiner()
     result = run.run(start, deadline=deadline)
+    polish = "failed" if polish_first else None
     if deadline is not None and time.perf_counter() >= deadline:
-        return _failed("the deadline passed during the refinement")
-    return certify_point(problem, result.u, data)
+        return replace(_failed("the deadline passed during the refinement"), polish=polish)
+    return replace(certify_point(problem, result.u, data), polish=polish)
 
 
 def warm_up() -> None:
