@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -11,9 +12,9 @@ from hypothesis import strategies as st
 
 from afdmpc.solvers import sdp_fast
 from afdmpc.solvers.problem import DiscriminationProblem
-from afdmpc.solvers.sdp import certify_dual, dual_slack, numerical_rank, relax, relaxation_residual
+from afdmpc.solvers.sdp import SDPSolution, certify_dual, dual_slack, numerical_rank, relax, relaxation_residual
 from afdmpc.solvers.sdp_fast import linalg, operators
-from afdmpc.solvers.sdp_fast.certificate import _row_values
+from afdmpc.solvers.sdp_fast.certificate import _checked_solution, _row_values
 from afdmpc.solvers.sdp_fast.clock import COMPILED_CLOCK, now
 
 PROPERTY = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -91,6 +92,51 @@ def test_primal_check_agrees_with_relaxation_residual(seed, n, K, L, extra_rows,
     t2, s2 = np.empty(data.K), np.empty(data.L)
     _row_values(lay.T, lay.S, U, t2, s2)
     np.testing.assert_allclose(t2, t_values, rtol=1e-14, atol=1e-14)
+
+
+@PROPERTY
+@given(**sizes, scale=st.floats(1e-6, 10.0), rank=st.integers(1, 8))
+def test_checks_of_a_solve_in_one_call_are_the_separate_checks(seed, n, K, L, extra_rows, tighten, scale, rank):
+    """The fused checks of a solve (certificate, primal check, smallest term) give bit for bit
+    what the separate kernels give, the trace-direction repair included."""
+    rng, data = instance(seed, n, K, L, extra_rows, tighten)
+    lay = sdp_fast.layout(data)
+    m = data.size
+    W = rng.normal(size=(m, min(rank, m)))
+    U = W @ W.T / m
+    lam = scale * rng.normal()
+    mu = rng.uniform(-0.2, 1.0, size=data.K)
+    nu = scale * rng.uniform(-0.5, 2.0, size=data.J)
+    eta = scale * rng.uniform(-0.5, 1.0, size=data.L)
+    zeta = scale * rng.uniform(-0.5, 1.0, size=data.R)
+    fused_U = U.copy()
+    cert, trCU, residual, rank_f, smallest = _checked_solution(data, lay, fused_U, 1e-6, lam, mu, nu, eta, zeta)
+    reference = sdp_fast._certificate(data, lay, lam, mu, nu, eta, zeta)
+    t_values, s_values = np.empty(data.K), np.empty(data.L)
+    separate_U = U.copy()
+    checks = sdp_fast._primal_check(lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left, lay.rlt_right,
+                                    separate_U, 1e-6, t_values, s_values)
+    assert (trCU, residual, rank_f) == checks
+    assert smallest == (float(np.min(t_values)) if data.K else 0.0)
+    assert np.array_equal(fused_U, separate_U)  # symmetrised in place by both
+    assert (cert.lower_bound, cert.lam, cert.correction) == (reference.lower_bound, reference.lam,
+                                                            reference.correction)
+    for name in ("mu", "nu", "eta", "zeta"):
+        assert np.array_equal(getattr(cert, name), getattr(reference, name))
+
+
+def test_a_solution_assembled_in_place_has_every_field():
+    """The fast solver's solution, written field by field into the instance, is a complete
+    SDPSolution: every field of the dataclass is set, and it compares as one built by __init__."""
+    _rng, data = instance(3, 4, 3, 1, 1, False)
+    sol = sdp_fast.solve(data)
+    names = [f.name for f in dataclasses.fields(SDPSolution)]
+    assert sorted(vars(sol)) == sorted(names)
+    rebuilt = SDPSolution(**{name: getattr(sol, name) for name in names})
+    assert all(getattr(rebuilt, name) is getattr(sol, name) for name in names)
+    assert sol.infeasibility is None and sol.lower_bound is not None
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sol.s = 0.0  # type: ignore[misc]
 
 
 @PROPERTY

@@ -460,7 +460,7 @@ class Discriminator:
                 f"u(t-{needed}) .. u(t-1), got {u_past.shape[0]}"
             )
         recent = u_past[u_past.shape[0] - needed:]
-        if not np.all(np.isfinite(recent)):
+        if not np.isfinite(recent).all():
             raise ProblemError("u_past: entries must be finite")
         hist[self.window - 1 - needed:] = recent
         return hist
@@ -481,7 +481,7 @@ class Discriminator:
                 f"u(t-{needed}) .. u(t-1), got {u_past.shape[0]}"
             )
         recent = u_past[u_past.shape[0] - needed:]
-        if not np.all(np.isfinite(recent)):
+        if not np.isfinite(recent).all():
             raise ProblemError("u_past: entries must be finite")
         hist[self.window - 1 - needed:] = recent
         return hist.reshape(-1)

@@ -304,7 +304,7 @@ class LTIModel:
         theta = self.theta
         if theta is not None:
             theta_array = _real_array(theta, "theta", "a sequence of real numbers").reshape(-1)
-            if not np.all(np.isfinite(theta_array)):
+            if not np.isfinite(theta_array).all():
                 raise ModelError(f"theta: all entries must be finite, got {theta!r}")
             theta = tuple(float(v) for v in theta_array)
         set_(self, "A", _readonly(A))
@@ -354,7 +354,7 @@ class LTIModel:
     @property
     def disturbance_is_static(self) -> bool:
         """True when ``H = D_d`` (``E = 0``), so that ``H_L = D_d I``."""
-        return not np.any(self.E)
+        return not self.E.any()
 
     def with_name(self, name: str) -> LTIModel:
         """The same model under another name."""
@@ -1171,7 +1171,7 @@ class ModelFamily:
             if theta_array.shape != (self.n_parameters,):
                 raise ModelError(f"theta: expected {self.n_parameters} parameters {self.parameter_names},"
                                  f" got {theta_array.shape[0]}")
-            if not np.all(np.isfinite(theta_array)):
+            if not np.isfinite(theta_array).all():
                 raise ModelError(f"theta: all parameters must be finite, got {theta_array}")
         model = self.builder(theta_array.copy())
         if not isinstance(model, LTIModel):
@@ -1233,7 +1233,7 @@ class Mode:
         theta = self.theta if self.theta is not None else self.model.theta
         if theta is not None:
             theta_array = _real_array(theta, "theta", "a sequence of real parameters").reshape(-1)
-            if not np.all(np.isfinite(theta_array)):
+            if not np.isfinite(theta_array).all():
                 raise ModelError(f"theta: all entries must be finite, got {theta!r}")
             theta = tuple(float(v) for v in theta_array)
         set_(self, "theta", theta)

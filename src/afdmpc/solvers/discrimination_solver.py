@@ -450,7 +450,7 @@ class _Solve:
             self.info["error"] = f"relaxation: {exc!r}"
             return self.finish(None, math.nan, None, SolveStatus.FAILED)
         self.timings["sdp"] = 1e3 * (time.perf_counter() - t_sdp)
-        if sol.U is None or not np.all(np.isfinite(sol.U)):
+        if sol.U is None or not np.isfinite(sol.U).all():
             status = _SDP_STATUS[sol.status] if sol.U is None else SolveStatus.FAILED
             if status is SolveStatus.SUBOPTIMAL:  # inaccurate, but no matrix
                 status = SolveStatus.FAILED
@@ -735,7 +735,7 @@ def _distinct_starts(points: np.ndarray, count: int, spread: float | None = None
     spread = _SPREAD if spread is None else spread
     if not len(points):
         return []
-    extent = float(np.max(points.max(axis=0) - points.min(axis=0))) if len(points) > 1 else 0.0
+    extent = float((points.max(axis=0) - points.min(axis=0)).max()) if len(points) > 1 else 0.0
     radius = max(spread * extent, _DISTINCT)
     chosen = [points[0]]
     if count < 2 or len(points) < 2:
@@ -793,7 +793,7 @@ def _repair_centre(problem: DiscriminationProblem, U: np.ndarray, phi: np.ndarra
     """
     if not problem.Q_c.shape[0]:
         return U
-    excess = float(np.max(np.abs(problem.Q_c @ phi + problem.q_c))) - 1.0
+    excess = float(np.abs(problem.Q_c @ phi + problem.q_c).max()) - 1.0
     if not (CLIP_TOL < excess <= _REPAIR_LIMIT):
         return U
     import daqp

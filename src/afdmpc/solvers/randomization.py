@@ -120,7 +120,7 @@ def factor_relaxation(U: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     U = np.asarray(U, dtype=float)
     if U.shape != (n + 1, n + 1):
         raise ProblemError(f"U: expected shape ({n + 1}, {n + 1}), got {U.shape}")
-    if not np.all(np.isfinite(U)):
+    if not np.isfinite(U).all():
         raise ProblemError("U: entries must be finite")
     return _factor(U, n, EIGEN_CLIP)
 

@@ -697,7 +697,10 @@ def assemble_solution(data: SDPData, U: np.ndarray, s_scaled: float, cert: DualC
     sc = data.objective_scale
     lower = None if cert.lower_bound is None else sc * cert.lower_bound
     U.setflags(write=False)
-    return SDPSolution(
+    # every field written at once (the generated __init__ of a frozen dataclass sets each one by
+    # object.__setattr__; this runs once per relaxation, inside the loop)
+    solution = object.__new__(SDPSolution)
+    solution.__dict__.update(
         U=U,
         s=sc * float(s_scaled),
         primal_objective=sc * float(primal_objective),
@@ -714,7 +717,9 @@ def assemble_solution(data: SDPData, U: np.ndarray, s_scaled: float, cert: DualC
         primal_residual=float(residual),
         solver=solver,
         message=message,
+        infeasibility=None,
     )
+    return solution
 
 
 def finish_solution(data: SDPData, U: np.ndarray, s_scaled: float, cert: DualCertificate,

@@ -25,9 +25,11 @@ by the one free variable ``s`` and solved by a Cholesky factorisation.  Step len
 lower ends of brackets found by Cholesky tests of ``X + a dX`` (relative width 3e-3 for the
 corrector, 0.1 for the predictor, whose steps only set the centring parameter).  Every array is
 allocated once per solve, every product is one BLAS call into a preallocated output, and the
-short dot products are vectorised (reassociation allowed, IEEE NaN/inf semantics kept), so an
-iteration at the paper's size (m = 11, 10 terms, 10 bounds) costs about 20 microseconds on a
-2-core machine, and a solve 14 iterations (median).
+short dot products are vectorised (reassociation allowed, IEEE NaN/inf semantics kept).  At the
+paper's size (m = 11, 10 terms, 10 bounds) an iteration costs about 90 microseconds on the
+2-core machine of the benchmarks page and a solve takes 12 iterations (median; ``python
+benchmarks/bench_sdp.py --profile`` prints both): some 25 small products and 29 Cholesky
+factorisations of order 11 an iteration, most of them the step-length brackets.
 
 Constraint generation (``constraint_generation``, on by default when there are many full rows,
 e.g. the 120 terms of a bank of four models with ``T_b = 20``):
@@ -101,7 +103,7 @@ from ..sdp import (
     failed_solution,
 )
 from . import ipm as _ipm_module
-from .certificate import _certificate, _primal_check
+from .certificate import _certificate, _checked_solution, _primal_check  # noqa: F401 - _certificate: tests
 from .generation import WorkingSetMemory, active_rows, check_rows, hinted_working_set, rows_per_round
 from .layout import FastLayout, _trace_scale, layout
 
@@ -370,7 +372,7 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
     status, total_iterations, rounds, gave_up, F, t_index, s_index, U, y, s = _solve_rows(
         data, lay, use_cg, float(tol), float(feas_tol), int(max_iter), stop_at, memory)
 
-    finite = bool(np.all(np.isfinite(U)) and np.all(np.isfinite(y)))
+    finite = bool(np.isfinite(U).all() and np.isfinite(y).all())
     if status == _INFEASIBLE or (status not in (_CONVERGED, _TIME_LIMIT, _UNBOUNDED) and (
             not finite or _far_from_feasible(lay, U))):
         # the kernel's own Farkas test, or a result far from feasible: look for a checked proof,
@@ -400,11 +402,8 @@ def solve(data: SDPData, *, tol: float = 1e-9, feas_tol: float = 1e-8, max_iter:
 
     nf = F.shape[0]
     lam, mu, nu, eta, zeta = _multipliers(y, nf, K, L, J, t_index, s_index)
-    cert = _certificate(data, lay, lam, mu, nu, eta, zeta)
-    t_values, s_values = np.empty(K), np.empty(L)
-    trCU, residual, rank = _primal_check(lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left,
-                                         lay.rlt_right, U, RANK_TOLERANCE, t_values, s_values)
-    smallest_term = float(np.min(t_values)) if K else 0.0
+    cert, trCU, residual, rank, smallest_term = _checked_solution(data, lay, U, RANK_TOLERANCE, lam, mu, nu, eta,
+                                                                 zeta)
     sdp_status, message = _outcome(status, max_iter, total_iterations)
     if use_cg:
         note = (f"constraint generation: {rounds - 1} rounds, then the whole SDP" if gave_up else

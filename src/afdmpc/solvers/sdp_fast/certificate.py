@@ -211,6 +211,42 @@ def _primal_check(C, T, S, S_rhs, h, rl, rr, U, rank_tol, t_values, s_values):
 
 
 
+@njit(cache=True, fastmath=REASSOCIATE)
+def _post_solve(C, T, S, S_rhs, h, rl, rr, U, rank_tol, lam, mu, nu, eta, zeta, mu_out, nu_out, eta_out,
+                zeta_out, t_values, s_values):
+    """The checks of a solve in one call: :func:`_certify` without a repair and :func:`_primal_check`
+    (``U`` symmetrised in place), and the smallest term value (0 without terms).  Returns
+    ``(certified, bound, lam, correction, tr(C U), residual, rank, smallest term)``."""
+    ok, bound, lam_out, correction = _certify(C, T, S, S_rhs, h, rl, rr, lam, mu, nu, eta, zeta, _NO_DIRECTION,
+                                              0.0, 0.0, mu_out, nu_out, eta_out, zeta_out)
+    trCU, residual, rank = _primal_check(C, T, S, S_rhs, h, rl, rr, U, rank_tol, t_values, s_values)
+    smallest = 0.0
+    if t_values.shape[0] > 0:
+        smallest = t_values[0]
+        for k in range(1, t_values.shape[0]):
+            if t_values[k] < smallest or t_values[k] != t_values[k]:
+                smallest = t_values[k]
+    return ok, bound, lam_out, correction, trCU, residual, rank, smallest
+
+
+def _checked_solution(data: SDPData, lay: FastLayout, U, rank_tol: float, lam: float, mu, nu, eta, zeta):
+    """``(DualCertificate, tr(C U), residual, rank, smallest term)`` of a solve's iterate by one
+    compiled call (:func:`_post_solve`); the certificate's trace-direction repair, when needed
+    and available, by a second (as :func:`_certificate`)."""
+    K, J, L, R = lay.K, lay.J, lay.L, lay.R
+    mu_out, nu_out, eta_out, zeta_out = np.empty(K), np.empty(J), np.empty(L), np.empty(R)
+    t_values, s_values = np.empty(K), np.empty(L)
+    ok, bound, lam_out, correction, trCU, residual, rank, smallest = _post_solve(
+        lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left, lay.rlt_right, U, rank_tol, float(lam), mu, nu, eta,
+        zeta, mu_out, nu_out, eta_out, zeta_out, t_values, s_values)
+    if not ok and data.trace_direction_min_eig > 0.0:
+        return (_certificate(data, lay, lam, mu, nu, eta, zeta), float(trCU), float(residual), int(rank),
+                float(smallest))
+    cert = DualCertificate(float(bound) if ok else None, float(lam_out), mu_out, nu_out, eta_out, zeta_out,
+                           float(correction))
+    return cert, float(trCU), float(residual), int(rank), float(smallest)
+
+
 def _certificate(data: SDPData, lay: FastLayout, lam: float, mu, nu, eta, zeta) -> DualCertificate:
     """The compiled :func:`.sdp.certify_dual`; the trace direction is fetched only if a repair
     is needed (it is memoised per ``h``, but computing it costs more than a solve's checks)."""

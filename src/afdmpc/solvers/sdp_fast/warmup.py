@@ -133,6 +133,12 @@ def warm_up(*, step_kernels: bool = True, fallback: bool = True) -> None:
 
     _certificate(data, layout(data), -1e-3, np.full(data.K, 1.0 / data.K), np.zeros(data.J), np.zeros(data.L),
                  np.zeros(data.R))
+    # the test of a result far from feasible (a step whose kernel stalled or failed) calls the
+    # primal check by itself: the solves above do not reach it
+    from . import _far_from_feasible
+
+    for instance in (data, infeasible):
+        _far_from_feasible(layout(instance), np.eye(instance.size))
     if fallback:
         try:
             solve_sdp(data, "clarabel")
