@@ -232,34 +232,40 @@ def _post_solve(C, T, S, S_rhs, h, rl, rr, U, rank_tol, lam, mu, nu, eta, zeta, 
 def _checked_solution(data: SDPData, lay: FastLayout, U, rank_tol: float, lam: float, mu, nu, eta, zeta):
     """``(DualCertificate, tr(C U), residual, rank, smallest term)`` of a solve's iterate by one
     compiled call (:func:`_post_solve`); the certificate's trace-direction repair, when needed
-    and available, by a second (as :func:`_certificate`)."""
-    K, J, L, R = lay.K, lay.J, lay.L, lay.R
-    mu_out, nu_out, eta_out, zeta_out = np.empty(K), np.empty(J), np.empty(L), np.empty(R)
-    t_values, s_values = np.empty(K), np.empty(L)
+    and available, by a second (:func:`_repaired`)."""
+    outs = _outputs(lay)
+    t_values, s_values = np.empty(lay.K), np.empty(lay.L)
     ok, bound, lam_out, correction, trCU, residual, rank, smallest = _post_solve(
         lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left, lay.rlt_right, U, rank_tol, float(lam), mu, nu, eta,
-        zeta, mu_out, nu_out, eta_out, zeta_out, t_values, s_values)
-    if not ok and data.trace_direction_min_eig > 0.0:
-        return (_certificate(data, lay, lam, mu, nu, eta, zeta), float(trCU), float(residual), int(rank),
-                float(smallest))
-    cert = DualCertificate(float(bound) if ok else None, float(lam_out), mu_out, nu_out, eta_out, zeta_out,
-                           float(correction))
+        zeta, *outs, t_values, s_values)
+    cert = _repaired(data, lay, (ok, bound, lam_out, correction), lam, mu, nu, eta, zeta, outs)
     return cert, float(trCU), float(residual), int(rank), float(smallest)
 
 
 def _certificate(data: SDPData, lay: FastLayout, lam: float, mu, nu, eta, zeta) -> DualCertificate:
     """The compiled :func:`.sdp.certify_dual`; the trace direction is fetched only if a repair
     is needed (it is memoised per ``h``, but computing it costs more than a solve's checks)."""
-    K, J, L, R = lay.K, lay.J, lay.L, lay.R
-    mu_out, nu_out, eta_out, zeta_out = np.empty(K), np.empty(J), np.empty(L), np.empty(R)
-    ok, bound, lam_out, correction = _certify(
-        lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left, lay.rlt_right, float(lam), mu, nu, eta,
-        zeta, _NO_DIRECTION, 0.0, 0.0, mu_out, nu_out, eta_out, zeta_out)
+    outs = _outputs(lay)
+    checked = _certify(lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left, lay.rlt_right, float(lam), mu, nu, eta,
+                       zeta, _NO_DIRECTION, 0.0, 0.0, *outs)
+    return _repaired(data, lay, checked, lam, mu, nu, eta, zeta, outs)
+
+
+def _outputs(lay: FastLayout) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The certificate's multipliers ``(mu, nu, eta, zeta)``, to be written by :func:`_certify`."""
+    return np.empty(lay.K), np.empty(lay.J), np.empty(lay.L), np.empty(lay.R)
+
+
+def _repaired(data: SDPData, lay: FastLayout, checked: tuple, lam: float, mu, nu, eta, zeta,
+              outs: tuple) -> DualCertificate:
+    """The certificate from the check without a repair (``checked``, :func:`_certify`'s result,
+    its multipliers in ``outs``), checked again along the trace direction when it failed and the
+    data have one."""
+    ok, bound, lam_out, correction = checked
     if not ok and data.trace_direction_min_eig > 0.0:
         ok, bound, lam_out, correction = _certify(
             lay.C, lay.T, lay.S, lay.S_rhs, lay.h, lay.rlt_left, lay.rlt_right, float(lam), mu, nu, eta,
-            zeta, data.trace_direction_nu, data.trace_direction_lambda, data.trace_direction_min_eig,
-            mu_out, nu_out, eta_out, zeta_out)
+            zeta, data.trace_direction_nu, data.trace_direction_lambda, data.trace_direction_min_eig, *outs)
+    mu_out, nu_out, eta_out, zeta_out = outs
     return DualCertificate(float(bound) if ok else None, float(lam_out), mu_out, nu_out, eta_out, zeta_out,
                            float(correction))
-
